@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, fields
+from functools import partial
 
 import numpy as np
 import torch
@@ -39,7 +40,7 @@ __all__ = [
     "PATCH_PLANE", "PATCH_CYLINDER",
     "safe_norm", "transform", "axis_angle_matrix",
     "point_to_point", "point_to_plane", "point_to_axis", "axis_rotation_loss",
-    "assign_hypotheses", "assigned_sum", "best_of",
+    "assign_hypotheses", "assigned_sum", "best_match", "best_of",
     "PoseTargets", "stablepose_loss",
 ]
 
@@ -92,8 +93,9 @@ def point_to_point(R_pred, t_pred, R_gt, t_gt, model_points) -> torch.Tensor:
     Returns:
         (...) metres.
     """
-    diff = (model_points @ (R_pred - R_gt).transpose(-1, -2)
-            + (t_pred - t_gt)[..., None, :])
+    # Two transforms then their difference: with broadcast hypothesis and truth axes this
+    # poses the points once per hypothesis and once per truth, not once per pair.
+    diff = transform(R_pred, t_pred, model_points) - transform(R_gt, t_gt, model_points)
     return safe_norm(diff).mean(dim=-1)
 
 
@@ -214,12 +216,21 @@ def assigned_sum(cost: torch.Tensor, perm: torch.Tensor) -> torch.Tensor:
     return torch.where(perm >= 0, picked, torch.zeros_like(picked)).sum(dim=-1)
 
 
+def best_match(cost: torch.Tensor, n_valid: torch.Tensor) -> torch.Tensor:
+    """The "with the best" matching: hypothesis 0 to its closest symmetric ground truth,
+    every other slot unmatched; (..., H, H) -> (..., H) long, -1 for unmatched slots."""
+    k = torch.arange(cost.shape[-1], device=cost.device)
+    row = cost.detach()[..., 0, :]
+    closest = torch.where(k < n_valid[..., None], row, torch.full_like(row, math.inf)).argmin(-1)
+    perm = torch.full(cost.shape[:-1], -1, dtype=torch.long, device=cost.device)
+    perm[..., 0] = closest
+    return perm
+
+
 def best_of(cost: torch.Tensor, n_valid: torch.Tensor) -> torch.Tensor:
     """"Back-propagate with the best" (the ablation's baseline): hypothesis 0 only, against
     its closest symmetric ground truth; (..., H, H) -> (...)."""
-    k = torch.arange(cost.shape[-1], device=cost.device)
-    row = cost[..., 0, :]
-    return torch.where(k < n_valid[..., None], row, torch.full_like(row, math.inf)).amin(-1)
+    return assigned_sum(cost, best_match(cost, n_valid))
 
 
 @dataclass
@@ -287,17 +298,45 @@ class PoseTargets:
                               else getattr(self, f.name).to(device) for f in fields(self)})
 
 
-def _hypothesis_matrix(cost_fn, quat, t, R_gt, t_gt):
-    """cost[..., m, k] of hypotheses (..., H, 4 / 3) against ground truths (.., K, 3, 3 / 3)."""
-    R = quaternion_to_matrix(quat)[..., :, None, :, :]                     # (..., H, 1, 3, 3)
-    return cost_fn(R, t[..., :, None, :], R_gt[..., None, :, :, :], t_gt[..., None, :, :])
+def _patch_cost(R, t, R_gt, t_gt, points, point, direction, radius, cylinder):
+    """Eq. (3) where ``cylinder`` is True, else Eq. (2); arguments as those functions'."""
+    return torch.where(cylinder, point_to_axis(R, t, R_gt, t_gt, points, point, direction, radius),
+                       point_to_plane(R, t, R_gt, t_gt, points, point, direction))
 
 
-def _symmetric_term(cost, n_poses, symmetric: str):
-    """Eq. (8) (``"all"``) or the baseline (``"best"``) from a (..., H, H) cost matrix."""
-    if symmetric == "all":
-        return assigned_sum(cost, assign_hypotheses(cost, n_poses))
-    return best_of(cost, n_poses)
+def _symmetric_loss(cost_fn, quat, t, R_gt, t_gt, n_poses, symmetric: str):
+    """Eq. (8) (``"all"``) or the baseline (``"best"``) for hypotheses against symmetric truths.
+
+    The matching needs the cost of every hypothesis against every ground truth, but the loss
+    is the sum over the matched pairs only, so the full (..., H, K) matrix is computed without
+    gradient and only the H matched costs are recomputed with it: the same value and gradient
+    as differentiating the matrix, at a fraction of the memory and time.
+
+    Args:
+        cost_fn: ``cost_fn(R, t, R_gt, t_gt)`` with two broadcast axes (hypothesis, truth)
+            before the pose dimensions.
+        quat, t: (..., H, 4), (..., H, 3) hypotheses.
+        R_gt, t_gt: (..., K, 3, 3), (..., K, 3) symmetric ground truths (leading axes
+            broadcast against ``quat``'s).
+        n_poses: (...) long, hypotheses and truths in use per item.
+
+    Returns:
+        (...) the summed loss of the matched pairs.
+    """
+    R = quaternion_to_matrix(quat)
+    with torch.no_grad():
+        cost = cost_fn(R[..., :, None, :, :], t[..., :, None, :], R_gt[..., None, :, :, :],
+                       t_gt[..., None, :, :])                              # (..., H, K)
+        perm = (assign_hypotheses(cost, n_poses) if symmetric == "all"
+                else best_match(cost, n_poses))                            # (..., H)
+    lead, K = perm.shape[:-1], R_gt.shape[-3]
+    index = perm.clamp_min(0)
+    R_m = torch.gather(R_gt.expand(*lead, K, 3, 3), -3,
+                       index[..., None, None].expand(*index.shape, 3, 3))
+    t_m = torch.gather(t_gt.expand(*lead, K, 3), -2, index[..., None].expand(*index.shape, 3))
+    matched = cost_fn(R[..., :, None, :, :], t[..., :, None, :], R_m[..., :, None, :, :],
+                      t_m[..., :, None, :])[..., 0]                        # (..., H)
+    return torch.where(perm >= 0, matched, torch.zeros_like(matched)).sum(dim=-1)
 
 
 def stablepose_loss(output: NetworkOutput, batch: PatchBatch, targets: PoseTargets, *,
@@ -342,31 +381,33 @@ def stablepose_loss(output: NetworkOutput, batch: PatchBatch, targets: PoseTarge
         raise ValueError(f"symmetric: expected 'all' or 'best', found {symmetric!r}")
     targets.check(batch)
     n_poses = batch.n_poses                                                # (B,)
-    H = int(n_poses.max())                                                 # slots in use
     continuous = batch.sym_class == SYM_CONTINUOUS                         # (B,)
+    B, P = batch.patch_mask.shape
 
-    # Symmetric ground truths T_gt T^S_k: (B, H, 3, 3), (B, H, 3).
-    S = targets.symmetries[:, :H].to(targets.R.dtype)
-    R_k = targets.R[:, None] @ S[..., :3, :3]
-    t_k = (targets.R[:, None] @ S[..., :3, 3, None])[..., 0] + targets.t[:, None]
+    def pose_buckets(rows: torch.Tensor):
+        """``(r, n)``: the rows of the (B,) mask ``rows`` grouped by their pose count n, so
+        that each group is matched with exactly its n hypotheses and truths."""
+        for n in torch.unique(n_poses[rows]).tolist():
+            yield torch.nonzero(rows & (n_poses == n))[:, 0], int(n)
 
-    # Patch losses, Eqs. (2)-(3): cost (B, P, H, H), summed over the real patches.
-    pts = targets.patch_points[:, :, None, None]                           # (B, P, 1, 1, n, 3)
-    geo = (targets.patch_point[:, :, None, None], targets.patch_dir[:, :, None, None])
-    R_kp, t_kp = R_k[:, None], t_k[:, None]                                # (B, 1, H, ...)
+    def symmetric_truths(r: torch.Tensor, n: int):
+        """``T_gt T^S_k`` of rows ``r``: (len(r), n, 3, 3), (len(r), n, 3)."""
+        S = targets.symmetries[r, :n].to(targets.R.dtype)
+        R = targets.R[r, None]
+        return R @ S[..., :3, :3], (R @ S[..., :3, 3, None])[..., 0] + targets.t[r, None]
 
-    def plane_cost(R, t, Rg, tg):
-        return point_to_plane(R, t, Rg, tg, pts, *geo)
-
-    def axis_cost(R, t, Rg, tg):
-        return point_to_axis(R, t, Rg, tg, pts, *geo, targets.patch_radius[:, :, None, None])
-
-    pq, pt = output.patch_quat[:, :, :H], output.patch_t[:, :, :H]
-    cost = torch.where((targets.patch_kind == PATCH_CYLINDER)[:, :, None, None],
-                       _hypothesis_matrix(axis_cost, pq, pt, R_kp, t_kp),
-                       _hypothesis_matrix(plane_cost, pq, pt, R_kp, t_kp))
-    P = batch.patch_mask.shape[1]
-    per_patch = _symmetric_term(cost, n_poses[:, None].expand(-1, P), symmetric)
+    # Patch losses, Eqs. (2)-(3), summed over the real patches.
+    per_patch = output.patch_t.new_zeros(B, P)
+    for r, n in pose_buckets(torch.ones_like(continuous)):
+        R_k, t_k = symmetric_truths(r, n)
+        cost_fn = partial(_patch_cost, points=targets.patch_points[r, :, None, None],
+                          point=targets.patch_point[r, :, None, None],
+                          direction=targets.patch_dir[r, :, None, None],
+                          radius=targets.patch_radius[r, :, None, None],
+                          cylinder=(targets.patch_kind[r] == PATCH_CYLINDER)[:, :, None, None])
+        per_patch = per_patch.index_put((r,), _symmetric_loss(
+            cost_fn, output.patch_quat[r, :, :n], output.patch_t[r, :, :n], R_k[:, None],
+            t_k[:, None], n_poses[r, None].expand(-1, P), symmetric))
     patch = torch.where(batch.patch_mask, per_patch, 0.0).sum(dim=1)       # (B,)
 
     parts = {"patch": patch.mean()}
@@ -378,26 +419,33 @@ def stablepose_loss(output: NetworkOutput, batch: PatchBatch, targets: PoseTarge
     posed = transform(targets.R, targets.t, model_pts)                     # (B, N_m, 3)
     axis_c = transform(targets.R, targets.t, targets.axis_point[:, None])[:, 0]     # (B, 3)
     axis_a = (targets.R @ targets.axis_dir[..., None])[..., 0]
+    flip = (targets.axis_flip if targets.axis_flip is not None
+            else torch.zeros_like(continuous))
 
     def object_level(quat, t, axis_point, axis_dir, lead):
         """Group-level loss of heads with ``lead`` extra axes after B: (B, *lead)."""
         view = (slice(None),) + (None,) * len(lead)
-        mp = model_pts[view]                                               # (B, 1.., N, 3)
-        cost = _hypothesis_matrix(
-            lambda R, tt, Rg, tg: point_to_point(R, tt, Rg, tg, mp[..., None, None, :, :]),
-            quat[..., :H, :], t[..., :H, :], R_k[view], t_k[view])
-        sym = _symmetric_term(cost, n_poses[view].expand(-1, *lead), symmetric)
-        rot = axis_rotation_loss(axis_point, axis_dir, axis_c[view], axis_a[view],
-                                 posed[view], n_angles)
-        if targets.axis_flip is not None and bool(targets.axis_flip.any()):
-            # Eq. (9) is signed: a rotation about -a is the inverse one. For an object whose
-            # symmetries reverse the axis, -a is as right as a, so take the better of the two.
-            reversed_ = axis_rotation_loss(axis_point, -axis_dir, axis_c[view], axis_a[view],
-                                           posed[view], n_angles)
-            rot = torch.where(targets.axis_flip[view], torch.minimum(rot, reversed_), rot)
-        if axis_center_weight:
-            rot = rot + axis_center_weight * safe_norm(axis_point - axis_c[view])
-        return torch.where(continuous[view], rot, sym)
+        loss = t.new_zeros((B, *lead))
+        for r, n in pose_buckets(~continuous):
+            R_k, t_k = symmetric_truths(r, n)
+            cost_fn = partial(point_to_point,
+                              model_points=model_pts[r][view][..., None, None, :, :])
+            loss = loss.index_put((r,), _symmetric_loss(
+                cost_fn, quat[r][..., :n, :], t[r][..., :n, :], R_k[view], t_k[view],
+                n_poses[r][view].expand(-1, *lead), symmetric))
+        r = torch.nonzero(continuous)[:, 0]
+        if len(r):
+            c, a, pts = axis_c[r][view], axis_a[r][view], posed[r][view]
+            rot = axis_rotation_loss(axis_point[r], axis_dir[r], c, a, pts, n_angles)
+            if bool(flip[r].any()):
+                # Eq. (9) is signed: a rotation about -a is the inverse one. For an object
+                # whose symmetries reverse the axis, -a is as right as a: take the better.
+                reversed_ = axis_rotation_loss(axis_point[r], -axis_dir[r], c, a, pts, n_angles)
+                rot = torch.where(flip[r][view], torch.minimum(rot, reversed_), rot)
+            if axis_center_weight:
+                rot = rot + axis_center_weight * safe_norm(axis_point[r] - c)
+            loss = loss.index_put((r,), rot)
+        return loss
 
     G = batch.group_mask.shape[1]
     per_group = object_level(output.group_quat, output.group_t, output.group_axis_point,
