@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import time
+
 import numpy as np
 import pytest
 import trimesh
@@ -136,8 +138,9 @@ def test_extraction_is_deterministic_and_ordered(crops):
     assert np.all(c["valid"].ravel()[all_pixels]), "a patch holds an invalid pixel"
 
 
-def test_full_frame_scene():
-    """A 640x480 frame: a table plane and parts on it; 20 px cells; the big surfaces found."""
+@pytest.fixture(scope="module")
+def full_frame():
+    """A 640x480 frame: a table plane and three parts on it, noise-free."""
     parts = part_library()
     table = trimesh.creation.box(extents=(1.5, 1.5, 0.02))
     chosen = [parts[i] for i in (0, 8, 12)]
@@ -153,13 +156,32 @@ def test_full_frame_scene():
                                              np.array([x, -0.02, 0.75])))
     result = Renderer(meshes, labels).render(camera, poses)
     points, valid = depth_to_points(result.depth, camera)
+    return points, valid, result.surface, tilt @ np.array([0, 0, 1.0])
+
+
+def test_full_frame_scene(full_frame):
+    """20 px cells on a 640x480 frame; the big surfaces found."""
+    points, valid, surface, table_normal = full_frame
     assert auto_cell_size(480, 640) == 20
     patches = extract_patches(points, valid)
-    ev = evaluate(labels_from_patches(patches, valid.shape), result.surface, min_gt_pixels=3000)
+    ev = evaluate(labels_from_patches(patches, valid.shape), surface, min_gt_pixels=3000)
     assert ev.recall >= 0.8 and ev.mean_iou >= 0.9, (ev.recall, ev.mean_iou)
     table_patch = patches[0]
     assert table_patch.kind == "plane"
-    assert abs(table_patch.normal @ (tilt @ np.array([0, 0, 1.0]))) > 0.999
+    assert abs(table_patch.normal @ table_normal) > 0.999
+
+
+def test_full_frame_speed(full_frame):
+    """Catches only a large slowdown: ~6 ms a frame on one core of the dev machine (the
+    target is 10 ms, CAPE's C++ 3 ms); 40 ms leaves room for slow or busy CI machines."""
+    points, valid, _, _ = full_frame
+    extract_patches(points, valid)
+    times = []
+    for _ in range(5):
+        t0 = time.perf_counter()
+        extract_patches(points, valid)
+        times.append(time.perf_counter() - t0)
+    assert np.median(times) < 0.040, f"median {np.median(times) * 1e3:.1f} ms per 640x480 frame"
 
 
 # --- bad input ---------------------------------------------------------------------------

@@ -160,5 +160,5 @@ def labels_from_patches(patches: Sequence[Patch], shape) -> np.ndarray:
         if pix.size and (pix.min() < 0 or pix.max() >= size):
             raise ValueError(f"patches[{i}].pixels: indices must lie in [0, {size}) for shape "
                              f"{tuple(shape)}, found [{pix.min()}, {pix.max()}]")
-        labels.flat[pix] = i
+        labels.reshape(-1)[pix] = i
     return labels

@@ -6,10 +6,10 @@ Odometry" (IROS 2018), written from the paper's description in numpy:
 1. **Cells.** The ``(H, W)`` image is tiled into ``c x c`` cells. A cell is usable if at least
    half its pixels have depth and no depth jump appears along its middle row or column.
    Per cell, the sufficient statistics ``n``, ``sum p`` and ``sum p p^T`` come from one
-   reshape and one batched matrix product; the plane fit is the smallest eigenvector of the
-   scatter, and the cell is *planar* if its fit RMS is within the depth-noise bound
-   ``sigma(z) = 1.425e-3 z^2 + margin`` (metres; the Kinect model CAPE uses, in mm
-   ``1.425e-6 z^2``). On crops the cell size adapts: cells grow until the cell normals'
+   gather of the cells' pixels and batched matrix products; the plane fit is the smallest
+   eigenvector of the scatter, and the cell is *planar* if its fit RMS is within the
+   depth-noise bound ``sigma(z) = 1.425e-3 z^2 + margin`` (metres; the Kinect model CAPE
+   uses, in mm ``1.425e-6 z^2``). On crops the cell size adapts: cells grow until the cell normals'
    estimated angular error is small (``max_normal_noise_deg``), so noisy depth gets ~10 px
    cells and noise-free depth keeps 4 px ones.
 2. **Seeds.** A 2D histogram of the planar cells' normals (camera-facing, so ``(n_x, n_y)``
@@ -170,7 +170,7 @@ def _check_input(points, valid) -> tuple[np.ndarray, np.ndarray]:
     v = np.asarray(valid)
     if v.shape != p.shape[:2]:
         raise ValueError(f"valid: expected shape {p.shape[:2]} (the points' H, W), found {v.shape}")
-    return p, v.astype(bool) & finite
+    return p, np.logical_and(finite, v, out=finite)
 
 
 @dataclass
@@ -197,22 +197,22 @@ def _cell_statistics(p: np.ndarray, valid: np.ndarray, c: int, stride: int,
     # Depth jumps along each cell's middle row and column, on every pixel.
     z = p[..., 2]
     mid_row = z[c // 2::c][:gh].reshape(gh, gw, c)
-    mid_col = z[:, c // 2::c][:, :gw].T.reshape(gw, gh, c)
+    mid_col = z[:, c // 2::c][:, :gw].reshape(gh, c, gw)
     with np.errstate(invalid="ignore"):
         jump_r = np.abs(np.diff(mid_row, axis=2)) > params.depth_jump * mid_row[..., 1:]
-        jump_c = np.abs(np.diff(mid_col, axis=2)) > params.depth_jump * mid_col[..., 1:]
-    jump = (jump_r.any(axis=2) | jump_c.any(axis=2).T).ravel()
+        jump_c = np.abs(np.diff(mid_col, axis=1)) > params.depth_jump * mid_col[:, 1:]
+    jump = (jump_r.any(axis=2) | jump_c.any(axis=1)).ravel()
 
-    # Sufficient statistics on the (possibly strided) pixels: one reshape, one matmul.
-    cs = c // stride
-    q = p[::stride, ::stride]
-    vq = valid[::stride, ::stride]
-    qz = np.where(vq[..., None], q, 0.0)
-    blocks = qz.reshape(gh, cs, gw, cs, 3).transpose(0, 2, 1, 3, 4).reshape(gh * gw, cs * cs, 3)
-    count = vq.reshape(gh, cs, gw, cs).sum(axis=(1, 3)).ravel().astype(np.float64)
-    s1 = blocks.sum(axis=1)
-    s2 = np.matmul(blocks.transpose(0, 2, 1), blocks)
-    usable = (count >= max(params.min_valid_fraction * cs * cs, 3)) & ~jump
+    # Sufficient statistics on the (possibly strided) pixels: gather each cell's points into
+    # a (C, n, 3) block (zero where invalid), then batched matrix products give the sums.
+    pix = _cell_pixels(gh, gw, c, stride, W)
+    pts = np.take(p.reshape(-1, 3), pix, axis=0)        # take: far faster than fancy indexing
+    ok = np.take(valid.ravel(), pix)
+    pts.reshape(-1, 3)[np.flatnonzero(~ok)] = 0.0
+    count = np.count_nonzero(ok, axis=1).astype(np.float64)
+    s1 = np.matmul(np.ones(pix.shape[1]), pts)
+    s2 = np.matmul(pts.transpose(0, 2, 1), pts)
+    usable = (count >= max(params.min_valid_fraction * pix.shape[1], 3)) & ~jump
     usable &= np.isfinite(s1).all(axis=1)
 
     n_cells = gh * gw
@@ -231,10 +231,27 @@ def _cell_statistics(p: np.ndarray, valid: np.ndarray, c: int, stride: int,
     return cells
 
 
+def _cell_pixels(gh: int, gw: int, c: int, stride: int, width: int) -> np.ndarray:
+    """Flat pixel indices ``(gh * gw, (c // stride)^2)`` of every cell's strided pixels."""
+    off = np.arange(0, c, stride)
+    rows = (np.arange(gh)[:, None] * c + off)[:, None, :, None]     # (gh, 1, cs, 1)
+    cols = (np.arange(gw)[:, None] * c + off)[None, :, None, :]     # (1, gw, 1, cs)
+    return (rows * width + cols).reshape(gh * gw, -1)
+
+
 def _eig_cells(cells: _Cells, idx: np.ndarray):
     """Per-cell plane fits of cells ``idx``: means (K, 3), eigenvalues (K, 3), vectors."""
-    m = cells.s1[idx] / cells.count[idx, None]
-    cov = cells.s2[idx] / cells.count[idx, None, None] - m[:, :, None] * m[:, None, :]
+    return _fit_sums(cells.count[idx], cells.s1[idx], cells.s2[idx])
+
+
+def _fit_sums(count, s1, s2):
+    """Plane fits from point sums ``count (...)``, ``s1 (..., 3)``, ``s2 (..., 3, 3)``.
+
+    Returns means (..., 3), scatter eigenvalues (..., 3) ascending (m^2) and eigenvectors
+    (..., 3, 3) (columns; the first is the plane normal, unoriented).
+    """
+    m = s1 / count[..., None]
+    cov = s2 / count[..., None, None] - m[..., :, None] * m[..., None, :]
     vals, vecs = np.linalg.eigh(cov)
     return m, np.maximum(vals, 0.0), vecs
 
@@ -292,11 +309,8 @@ def _seed_regions(cells: _Cells, comp: np.ndarray, params: PatchParams) -> list[
 
 def _scatter(cells: _Cells, idx: np.ndarray):
     """Merged plane fit of cells ``idx``: mean (3,), eigenvalues (3,), eigenvectors (3, 3)."""
-    n = cells.count[idx].sum()
-    m = cells.s1[idx].sum(axis=0) / n
-    cov = cells.s2[idx].sum(axis=0) / n - np.outer(m, m)
-    vals, vecs = np.linalg.eigh(cov)
-    return m, np.maximum(vals, 0.0), vecs
+    return _fit_sums(cells.count[idx].sum(), cells.s1[idx].sum(axis=0),
+                     cells.s2[idx].sum(axis=0))
 
 
 def _circle_through(pts: np.ndarray):
@@ -443,13 +457,13 @@ def _merge_planes(cells: _Cells, models: list, params: PatchParams) -> list:
         return i
 
     struct = np.ones((3, 3), dtype=bool)
+    centroid = {i: _scatter(cells, models[i][1])[0] for i in planes}
     for i in planes:
         near = ndimage.binary_dilation(grid == i, struct, iterations=params.merge_gap)
         for j in np.unique(grid[near]):
             if j <= i:
                 continue
-            (_, ci, pi), (_, cj, pj) = models[i], models[j]
-            mi, mj = _scatter(cells, ci)[0], _scatter(cells, cj)[0]
+            pi, pj, mi, mj = models[i][2], models[j][2], centroid[i], centroid[j]
             tol = params.merge_k * depth_sigma(0.5 * (mi[2] + mj[2]), params)
             if (pi["normal"] @ pj["normal"] >= params.merge_cos
                     and abs(pi["normal"] @ mj - pi["offset"]) <= tol
@@ -478,21 +492,20 @@ def _assign_pixels(p: np.ndarray, valid: np.ndarray, cells: _Cells, models: list
                    params: PatchParams) -> np.ndarray:
     """Pixel labels ``(H, W)`` int32 (-1: none): whole interior cells plus refined borders."""
     gh, gw, c = cells.gh, cells.gw, cells.size
-    struct = np.ones((3, 3), dtype=bool)
     region = np.zeros((len(models), gh, gw), dtype=bool)
     for k, (_, idx, _) in enumerate(models):
         region[k].flat[idx] = True
-    interior = np.zeros((len(models), gh, gw), dtype=bool)
-    for k in range(len(models)):
-        interior[k] = ndimage.binary_erosion(region[k], struct, border_value=1)
+    struct = np.zeros((3, 3, 3), dtype=bool)
+    struct[1] = True                                       # 3x3 cells, each model on its own
+    interior = ndimage.binary_erosion(region, struct, border_value=1)
     cell_label = np.full((gh, gw), -1, dtype=np.int32)
     for k in range(len(models)):
         cell_label[interior[k]] = k
     labels = np.where(valid.reshape(gh, c, gw, c),
-                      cell_label[:, None, :, None], -1).astype(np.int32)
+                      cell_label[:, None, :, None], np.int32(-1))
 
     # Border band: cells next to or on a region's edge that no region holds in its interior.
-    near = np.stack([ndimage.binary_dilation(region[k], struct) for k in range(len(models))])
+    near = ndimage.binary_dilation(region, struct)
     band = near.any(axis=0) & (cell_label < 0)
     br, bc = np.nonzero(band)
     if br.size == 0:
@@ -518,17 +531,16 @@ def _refit(kind: str, model: dict, pts: np.ndarray, max_points: int):
 
     The fit and the rms use at most ``max_points`` evenly spaced points (a 640x480 floor
     plane has 10^5 pixels; 2 * 10^4 fix a plane as well). Plane normals are returned as a
-    read-only broadcast view of the one normal.
+    read-only broadcast view of the one normal. A plane's fit comes from its raw sums, like the
+    cells' (float64 round-off at 1 m: an rms below ~10 nm reads as 0).
     """
     sub = pts[::-(-len(pts) // max_points)]
     if kind == "plane":
-        m = sub.mean(axis=0)
-        centred = sub - m
-        n = np.linalg.eigh(centred.T @ centred)[1][:, 0]
-        if n @ m > 0:
-            n = -n
+        # The sums as matrix products: numpy's own reductions over (N, 3) rows are ~5x slower.
+        m, vals, vecs = _fit_sums(np.float64(len(sub)), sub.T @ np.ones(len(sub)), sub.T @ sub)
+        n = vecs[:, 0] if vecs[:, 0] @ m < 0 else -vecs[:, 0]
         model = dict(normal=n, offset=float(n @ m))
-        return model, np.broadcast_to(n, pts.shape), float(np.sqrt(np.mean((centred @ n)**2)))
+        return model, np.broadcast_to(n, pts.shape), float(np.sqrt(vals[0]))
     a, axis = model["axis_point"], model["axis_dir"]
     e1, e2 = _orthonormal_basis(axis)
     uv = np.stack([(sub - a) @ e1, (sub - a) @ e2], axis=1)
@@ -631,14 +643,15 @@ def extract_patches(points, valid=None, params: PatchParams | None = None) -> li
         return []
     labels = _assign_pixels(p, valid, cells, models, params)[:H, :W].ravel()
 
-    # Group pixel indices by label with one stable radix sort on 16-bit labels.
-    key = (labels + 1).astype(np.uint16)
-    order = np.argsort(key, kind="stable")
-    starts = np.searchsorted(np.take(key, order), np.arange(1, len(models) + 2))
+    # A model's pixels lie in its cells or the ring of cells around them (the border band):
+    # search only the image rows those cells span.
     flat = p[:H, :W].reshape(-1, 3)
     patches = []
-    for k, (kind, _, model) in enumerate(models):
-        pix = order[starts[k]:starts[k + 1]]
+    for k, (kind, idx, model) in enumerate(models):
+        rows = idx // cells.gw
+        start = max(int(rows.min()) - 1, 0) * cells.size * W
+        stop = min((int(rows.max()) + 2) * cells.size, H) * W
+        pix = np.flatnonzero(labels[start:stop] == k) + start
         if pix.size < max(params.min_patch_pixels, 6):
             continue
         pts = np.take(flat, pix, axis=0)  # take is several times faster than flat[pix]
