@@ -10,10 +10,12 @@ figures. Output folder::
     OUT/data/               the generated dataset (unless --data is given)
     OUT/runs/NAME/          one training run per variant (stablepose.train run folders)
     OUT/targets/NAME.csv    per-target errors of each method (also the evaluation cache)
+    OUT/targets/NAME.patches.csv  per-patch errors of single patches' poses (``stablepose``)
     OUT/main_table.csv      method, ADI / VSD recall (SiSo), seconds per object, paper's
     OUT/ablation_table.csv  the same for the ablations
     OUT/recall_curves.csv   recall against the ADI threshold (x diameter) and the VSD threshold
     OUT/per_dof.csv         mean |error| per DoF (Fig. 4 of the paper)
+    OUT/per_dof_patches.csv mean |error| per DoF of single patches' poses, per patch kind
     OUT/fig_per_dof.png  OUT/fig_recall_curves.png  OUT/fig_overlays.png
     OUT/report.md
 
@@ -37,13 +39,22 @@ with the patch losses only, with the group loss only and with both. Here the thr
 the variants ``patch_only`` (every epoch a warm-up epoch: ``warmup_epochs == epochs``, so
 only the point-to-plane / point-to-axis losses train; its group head stays as initialised),
 ``no_patch_pose`` (group losses only) and ``stablepose`` (both), each the error of the
-estimator's final pose. (The paper's light curves, the errors of single patches' poses, are
-not drawn: the estimator does not return per-patch poses.)
+estimator's final pose. The paper's light curves are the errors of single patches' poses
+(the patch head, ``PoseEstimate.patch_poses``) of ``stablepose`` (:data:`PATCH_CURVES`), one
+mean curve per patch kind. A patch pose is trained by its patch's point-to-plane / -axis loss
+alone, which fixes only some DoFs *of the patch*, so :func:`patch_dof_errors` measures it in
+the patch's own frame (z = plane normal or cylinder axis), about the patch centre: a plane
+constrains tz, rx, ry and leaves tx, ty, rz free; a cylinder constrains tx, ty, rx, ry and
+leaves tz, rz free (:data:`PATCH_CONSTRAINED`). Only asymmetric objects (symmetry class
+"none") give patch rows: for a symmetric one, which symmetric ground truth a patch pose
+should be compared with is ambiguous (the patch loss matches each patch's hypotheses to the
+symmetric truths on its own).
 
 Resuming: a variant whose run has trained all its epochs is not trained again, one that has
 not is continued with ``train(..., resume=True)``; a method's per-target CSV is reused when
-it is newer than its run's checkpoint. A rerun of the same command therefore only redoes
-what is missing (and the report).
+it is newer than its run's checkpoint (for :data:`PATCH_CURVES`, together with its
+``NAME.patches.csv``; an older cache without one is evaluated again). A rerun of the same
+command therefore only redoes what is missing (and the report).
 """
 
 from __future__ import annotations
@@ -75,9 +86,10 @@ from stablepose.metrics import (
 )
 
 __all__ = ["Variant", "VARIANTS", "CLASSICAL", "PROFILE_PRESETS", "CLASSICAL_MAX_TARGETS",
-           "DOF_NAMES", "Target", "test_targets", "variant_config", "per_dof_errors",
-           "evaluate_run", "evaluate_classical", "summarize", "recall_curves",
-           "per_dof_table", "reproduce"]
+           "DOF_NAMES", "PATCH_CONSTRAINED", "PATCH_CURVES", "Target", "test_targets",
+           "variant_config", "per_dof_errors", "patch_dof_errors", "evaluate_run",
+           "evaluate_classical", "summarize", "recall_curves", "per_dof_table",
+           "per_dof_patch_table", "reproduce"]
 
 
 @dataclass(frozen=True)
@@ -142,6 +154,13 @@ CPU cores. The tiny test split has 12 targets, so tiny runs them on all."""
 
 DOF_NAMES = ("tx", "ty", "tz", "rx", "ry", "rz")
 """The six per-DoF errors: translation (mm) and rotation (degrees) about the model axes."""
+
+PATCH_CONSTRAINED = {"plane": ("tz", "rx", "ry"), "cylinder": ("tx", "ty", "rx", "ry")}
+"""The DoFs (patch frame, z = plane normal / cylinder axis) that a patch's loss constrains;
+the others it leaves free."""
+
+PATCH_CURVES = ("stablepose",)
+"""Variants whose single patches' poses are evaluated (Fig. 4's light curves)."""
 
 MODEL_POINTS = 1000       # model points for ADD / ADI / MSSD and the per-DoF symmetry choice
 CLASSICAL_POINTS = 500    # model points given to PPF / FPFH (PPF training grows fast)
@@ -235,6 +254,63 @@ def per_dof_errors(T_est, T_gt, model_points, symmetries=None) -> np.ndarray:
     return np.concatenate([delta[:3, 3], Rotation.from_matrix(delta[:3, :3]).as_rotvec()])
 
 
+def _patch_frame(z) -> np.ndarray:
+    """(3, 3) rows ``x, y, z``: a right-handed orthonormal frame whose z axis is along ``z``.
+
+    Fixed rule: ``x`` is the unit component of the x axis (the y axis when ``z`` is within
+    about 25 degrees of x) perpendicular to ``z``; ``y = z cross x``.
+    """
+    z = z / np.linalg.norm(z)
+    helper = np.array([1.0, 0, 0]) if abs(z[0]) < 0.9 else np.array([0, 1.0, 0])
+    x = helper - (helper @ z) * z
+    x /= np.linalg.norm(x)
+    return np.stack([x, np.cross(z, x), z])
+
+
+def patch_dof_errors(T_patch, T_gt, center, direction) -> np.ndarray:
+    """A patch pose's six errors in the patch's own frame, about the patch centre.
+
+    The patch centre ``c`` and direction ``d`` are mapped to the model frame with the ground
+    truth (``c_m = T_gt^-1 c``, ``d_m = R_gt^T d``); with ``delta = T_gt^-1 T_patch`` (the
+    error in the model frame), the translation error at the patch is ``R_d c_m + t_d - c_m``
+    and the rotation error ``rotvec(R_d)``, both in the frame of :func:`_patch_frame` of
+    ``d_m`` (z along ``d_m``). A plane's loss (Eq. 2) is blind to tx, ty, rz; a cylinder's
+    (Eq. 3, ``c`` on the axis) to tz, rz (:data:`PATCH_CONSTRAINED`). The split of an
+    in-plane error between tx and ty follows the frame's fixed rule; only the constrained
+    and free sets are meaningful. Use it for asymmetric objects (see the module docstring).
+
+    Args:
+        T_patch, T_gt: (4, 4) model-to-camera poses, metres.
+        center: (3,) camera frame, metres: plane centre, or a point on the cylinder's axis
+            (``PoseEstimate.patch_centers``).
+        direction: (3,) camera frame: plane normal or cylinder axis, any non-zero length
+            and either sign.
+
+    Returns:
+        (6,) float64: translation ``x, y, z`` (metres) and rotation ``x, y, z`` (radians),
+        signed, patch frame.
+    """
+    T_patch = check_pose(T_patch, "T_patch")
+    T_gt = check_pose(T_gt, "T_gt")
+    c = np.asarray(center, dtype=np.float64)
+    d = np.asarray(direction, dtype=np.float64)
+    if c.shape != (3,) or d.shape != (3,) or not np.all(np.isfinite(np.r_[c, d])) \
+            or np.linalg.norm(d) < 1e-12:
+        raise ValueError(f"center, direction: expected finite (3,) vectors, direction "
+                         f"non-zero, found {c!r}, {d!r}")
+    gt_inv = invert(T_gt)
+    c_m = apply(gt_inv, c[None])[0]
+    delta = gt_inv @ T_patch
+    frame = _patch_frame(gt_inv[:3, :3] @ d)
+    dt = delta[:3, :3] @ c_m + delta[:3, 3] - c_m
+    return np.concatenate([frame @ dt, frame @ Rotation.from_matrix(delta[:3, :3]).as_rotvec()])
+
+
+def _mm_deg(errors: np.ndarray) -> np.ndarray:
+    """(6,) metres and radians -> millimetres and degrees."""
+    return np.concatenate([errors[:3] * 1000.0, np.degrees(errors[3:])])
+
+
 # ---------------------------------------------------------------------------------------
 # Evaluation
 # ---------------------------------------------------------------------------------------
@@ -244,6 +320,15 @@ ROW_FIELDS = ("method", "scene_id", "im_id", "gt_index", "obj_id", "visib_fract"
               "dt_x_mm", "dt_y_mm", "dt_z_mm", "dr_x_deg", "dr_y_deg", "dr_z_deg", "pose")
 """Columns of the per-target records (and of ``targets/NAME.csv``): errors in metres except
 the per-DoF ones (mm, degrees); ``pose`` is the estimate's 16 row-major numbers (metres)."""
+
+DOF_FIELDS = ROW_FIELDS[14:20]
+"""The per-DoF error columns (mm, degrees) of the records."""
+
+PATCH_FIELDS = ("method", "scene_id", "im_id", "gt_index", "obj_id", "patch", "kind",
+                *DOF_FIELDS)
+"""Columns of the per-patch records (``targets/NAME.patches.csv``): the target, the patch's
+index among those the network saw, its kind ("plane" / "cylinder") and
+:func:`patch_dof_errors` in mm and degrees (patch frame: x, y, z are the patch's axes)."""
 
 
 class _Evaluator:
@@ -276,15 +361,28 @@ class _Evaluator:
         if T_est is None:
             dof = np.full(6, np.nan)
         else:
-            dof = per_dof_errors(T_est, inst.T_m2c, obj["points"], obj["symmetries"])
-            dof = np.concatenate([dof[:3] * 1000.0, np.degrees(dof[3:])])
+            dof = _mm_deg(per_dof_errors(T_est, inst.T_m2c, obj["points"], obj["symmetries"]))
         return dict(method=method, scene_id=target.scene_id, im_id=target.im_id,
                     gt_index=target.gt_index, obj_id=target.obj_id,
                     visib_fract=target.visib_fract, diameter=diameter, status=status,
                     route=route, seconds=float(seconds), add=record.add, adi=record.adi,
                     mssd=record.mssd, vsd=record.vsd,
-                    **dict(zip(ROW_FIELDS[14:20], (float(x) for x in dof), strict=True)),
+                    **dict(zip(DOF_FIELDS, (float(x) for x in dof), strict=True)),
                     pose=None if T_est is None else np.asarray(T_est, dtype=np.float64))
+
+    def patch_rows(self, method: str, target: Target, frame, estimate) -> list[dict]:
+        """:data:`PATCH_FIELDS` rows of an estimate's patch poses; none for a symmetric
+        object or an estimate without patch poses."""
+        if self.object(target.obj_id)["info"].get("symmetry_class", "none") != "none":
+            return []
+        T_gt = frame.instances[target.gt_index].T_m2c
+        return [dict(method=method, scene_id=target.scene_id, im_id=target.im_id,
+                     gt_index=target.gt_index, obj_id=target.obj_id, patch=i, kind=str(kind),
+                     **dict(zip(DOF_FIELDS, (float(x) for x in _mm_deg(
+                         patch_dof_errors(T, T_gt, c, d))), strict=True)))
+                for i, (T, kind, c, d) in enumerate(zip(
+                    estimate.patch_poses, estimate.patch_kinds, estimate.patch_centers,
+                    estimate.patch_dirs, strict=True))]
 
 
 def _by_frame(targets: Sequence[Target]) -> dict[tuple[int, int], list[Target]]:
@@ -295,7 +393,8 @@ def _by_frame(targets: Sequence[Target]) -> dict[tuple[int, int], list[Target]]:
 
 
 def evaluate_run(run_dir, dataset: BopDataset, targets: Sequence[Target] | None = None,
-                 method: str | None = None, seed: int = 0, progress: bool = True) -> list[dict]:
+                 method: str | None = None, seed: int = 0, progress: bool = True,
+                 patch_errors: bool = False) -> list[dict]:
     """Per-target errors of a trained run (StablePose or a variant) on the test targets.
 
     Every target of a frame is estimated in one batch (one network pass), from the depth,
@@ -309,6 +408,9 @@ def evaluate_run(run_dir, dataset: BopDataset, targets: Sequence[Target] | None 
         method: the name written in the records (default: the run folder's name).
         seed: seed of the model points used for the errors.
         progress: a tqdm bar over frames.
+        patch_errors: also measure the single patches' poses: each row gets ``patches``, its
+            list of :data:`PATCH_FIELDS` rows (empty for symmetric objects). Needs a run
+            trained with the patch losses.
 
     Returns:
         One dict per target with the fields of :data:`ROW_FIELDS`; ``seconds`` is the
@@ -320,6 +422,10 @@ def evaluate_run(run_dir, dataset: BopDataset, targets: Sequence[Target] | None 
     from stablepose.inference import StablePoseEstimator
 
     estimator = StablePoseEstimator(run_dir)
+    if patch_errors and not (estimator.config.patch_losses
+                             and estimator.config.method == "stablepose"):
+        raise ValueError(f"patch_errors: the run {run_dir} has no patch head trained with "
+                         f"the patch losses (patch_losses off, or the PointNet++ baseline)")
     targets = test_targets(dataset) if targets is None else list(targets)
     method = Path(run_dir).name if method is None else method
     evaluator = _Evaluator(dataset, seed)
@@ -333,6 +439,8 @@ def evaluate_run(run_dir, dataset: BopDataset, targets: Sequence[Target] | None 
         for t, est in zip(group, estimator.estimate_batch(requests), strict=True):
             rows.append(evaluator.row(method, t, frame, est.T_m2c if est.ok else None,
                                       est.status, est.route, est.seconds))
+            if patch_errors:
+                rows[-1]["patches"] = evaluator.patch_rows(method, t, frame, est)
     return rows
 
 
@@ -424,10 +532,16 @@ def recall_curves(rows: Sequence[dict]) -> list[dict]:
     return out
 
 
+def _abs_dof(rows: Sequence[dict]) -> np.ndarray:
+    """(N, 6) absolute per-DoF errors of the rows with a pose (mm, degrees)."""
+    E = np.abs(np.array([[r[f] for f in DOF_FIELDS] for r in rows], dtype=float)).reshape(-1, 6)
+    return E[np.all(np.isfinite(E), axis=1)]
+
+
 def per_dof_table(rows: Sequence[dict]) -> dict:
-    """Mean and median absolute per-DoF error (mm, degrees) over the targets with a pose."""
-    E = np.abs(np.array([[r[f] for f in ROW_FIELDS[14:20]] for r in rows], dtype=float))
-    E = E[np.all(np.isfinite(E), axis=1)]
+    """Mean and median absolute per-DoF error (mm, degrees) over the rows with a pose (targets
+    or :data:`PATCH_FIELDS` patch rows)."""
+    E = _abs_dof(rows)
     if len(E) == 0:
         return {"n": 0, "mean": [math.nan] * 6, "median": [math.nan] * 6}
     return {"n": len(E), "mean": E.mean(axis=0).tolist(), "median": np.median(E, 0).tolist()}
@@ -446,24 +560,25 @@ def _csv_bytes(rows: Sequence[dict], fields: Sequence[str]) -> bytes:
     return buf.getvalue().encode()
 
 
-def _write_target_rows(path: Path, rows: Sequence[dict]) -> None:
+def _write_target_rows(path: Path, rows: Sequence[dict],
+                       fields: Sequence[str] = ROW_FIELDS) -> None:
     def cell(k, v):
         if k == "pose":
             return "" if v is None else " ".join(repr(float(x)) for x in np.ravel(v))
         return repr(v) if isinstance(v, float) else v
 
-    atomic_write_bytes(path, _csv_bytes([{k: cell(k, r[k]) for k in ROW_FIELDS} for r in rows],
-                                        ROW_FIELDS))
+    atomic_write_bytes(path, _csv_bytes([{k: cell(k, r[k]) for k in fields} for r in rows],
+                                        fields))
 
 
-def _read_target_rows(path: Path) -> list[dict]:
-    ints = {"scene_id", "im_id", "gt_index", "obj_id"}
-    text = {"method", "status", "route"}
+def _read_target_rows(path: Path, fields: Sequence[str] = ROW_FIELDS) -> list[dict]:
+    ints = {"scene_id", "im_id", "gt_index", "obj_id", "patch"}
+    text = {"method", "status", "route", "kind"}
     rows = []
     with open(path, newline="") as f:
         for raw in csv.DictReader(f):
             row = {}
-            for k in ROW_FIELDS:
+            for k in fields:
                 v = raw[k]
                 if k == "pose":
                     row[k] = (np.array([float(x) for x in v.split()]).reshape(4, 4) if v
@@ -505,12 +620,13 @@ def _train_variant(variant: Variant, run: Path, data: Path, config, progress: bo
     return True
 
 
-def _cached_rows(csv_path: Path, newer_than: Path | None) -> list[dict] | None:
+def _cached_rows(csv_path: Path, newer_than: Path | None,
+                 fields: Sequence[str] = ROW_FIELDS) -> list[dict] | None:
     if not csv_path.is_file():
         return None
     if newer_than is not None and newer_than.stat().st_mtime > csv_path.stat().st_mtime:
         return None
-    return _read_target_rows(csv_path)
+    return _read_target_rows(csv_path, fields)
 
 
 def reproduce(profile: str = "tiny", out_dir="reproduce", data=None, seed: int = 0,
@@ -568,6 +684,7 @@ def reproduce(profile: str = "tiny", out_dir="reproduce", data=None, seed: int =
     targets = test_targets(dataset)
 
     rows: dict[str, list[dict]] = {}
+    patch_rows: dict[str, list[dict]] = {}     # PATCH_CURVES variants trained with patch losses
     trained, timings = [], {}
     for name in names:
         variant, run = known[name], out / "runs" / name
@@ -579,9 +696,18 @@ def reproduce(profile: str = "tiny", out_dir="reproduce", data=None, seed: int =
         timings[f"train {name}"] = time.perf_counter() - tic
         tic = time.perf_counter()
         cache = out / "targets" / f"{name}.csv"
+        patch_cache = out / "targets" / f"{name}.patches.csv"
+        patches = (name in PATCH_CURVES and config.patch_losses
+                   and config.method == "stablepose")
         rows[name] = _cached_rows(cache, run / "last.pt")
-        if rows[name] is None:
-            rows[name] = evaluate_run(run, dataset, targets, name, seed, progress)
+        if patches:
+            patch_rows[name] = _cached_rows(patch_cache, run / "last.pt", PATCH_FIELDS)
+        if rows[name] is None or (patches and patch_rows[name] is None):
+            rows[name] = evaluate_run(run, dataset, targets, name, seed, progress,
+                                      patch_errors=patches)
+            if patches:
+                patch_rows[name] = [p for r in rows[name] for p in r["patches"]]
+                _write_target_rows(patch_cache, patch_rows[name], PATCH_FIELDS)
             _write_target_rows(cache, rows[name])
         timings[f"evaluate {name}"] = time.perf_counter() - tic
     cap = CLASSICAL_MAX_TARGETS[profile] if max_classical_targets is None \
@@ -598,7 +724,8 @@ def reproduce(profile: str = "tiny", out_dir="reproduce", data=None, seed: int =
 
     summaries = {name: summarize(r) for name, r in rows.items()}
     tables = _tables(names, peers, summaries)
-    figures = _figures(out, rows, dataset, known)
+    patch_table = per_dof_patch_table([p for n in patch_rows for p in patch_rows[n]])
+    figures = _figures(out, rows, patch_rows, patch_table, dataset, known)
     atomic_write_bytes(out / "main_table.csv", _csv_bytes(tables["main"], TABLE_FIELDS))
     atomic_write_bytes(out / "ablation_table.csv", _csv_bytes(tables["ablation"], TABLE_FIELDS))
     if command is None:
@@ -614,7 +741,8 @@ def reproduce(profile: str = "tiny", out_dir="reproduce", data=None, seed: int =
     report = _report(profile, data, seed, command, tables, summaries, figures,
                      variant_config(VARIANTS[0], profile, seed=seed, epochs=epochs,
                                     max_samples=max_samples),
-                     len(targets), len(classical_targets), names, seconds, trained, timings)
+                     len(targets), len(classical_targets), names, seconds, trained, timings,
+                     patch_table)
     atomic_write_bytes(out / "report.md", report.encode())
     return dict(report=str(out / "report.md"), out_dir=str(out), main=tables["main"],
                 ablation=tables["ablation"], summaries=summaries, trained=trained,
@@ -651,7 +779,30 @@ def _tables(names: Sequence[str], peers: Sequence[str], summaries: dict) -> dict
     return {"main": main, "ablation": ablation}
 
 
-def _figures(out: Path, rows: dict, dataset: BopDataset, known: dict) -> dict:
+def per_dof_patch_table(patch_rows: Sequence[dict]) -> list[dict]:
+    """Rows of ``per_dof_patches.csv``: per method, patch kind and DoF, the mean and median
+    absolute error (mm, degrees, patch frame), the count and whether the kind's patch loss
+    constrains that DoF (:data:`PATCH_CONSTRAINED`); kinds without patches are left out."""
+    out = []
+    for method in dict.fromkeys(r["method"] for r in patch_rows):
+        for kind, constrained in PATCH_CONSTRAINED.items():
+            table = per_dof_table([r for r in patch_rows
+                                   if r["method"] == method and r["kind"] == kind])
+            if table["n"]:
+                out += [dict(method=method, kind=kind, dof=dof, unit="mm" if k < 3 else "deg",
+                             constrained=dof in constrained, n=table["n"],
+                             mean_abs=table["mean"][k], median_abs=table["median"][k])
+                        for k, dof in enumerate(DOF_NAMES)]
+    return out
+
+
+PATCH_TABLE_FIELDS = ("method", "kind", "dof", "unit", "constrained", "n", "mean_abs",
+                      "median_abs")
+"""Columns of ``per_dof_patches.csv`` (:func:`per_dof_patch_table`)."""
+
+
+def _figures(out: Path, rows: dict, patch_rows: dict, patch_table: list[dict],
+             dataset: BopDataset, known: dict) -> dict:
     """Write the figures and their CSVs; returns {figure name: file name} of those written."""
     import matplotlib.pyplot as plt  # headless machines fall back to Agg by themselves
 
@@ -678,10 +829,14 @@ def _figures(out: Path, rows: dict, dataset: BopDataset, known: dict) -> dict:
                                  mean_abs=table["mean"][k], median_abs=table["median"][k]))
     atomic_write_bytes(out / "per_dof.csv", _csv_bytes(
         dof_rows, ("method", "dof", "unit", "n", "mean_abs", "median_abs")))
+    atomic_write_bytes(out / "per_dof_patches.csv", _csv_bytes(patch_table, PATCH_TABLE_FIELDS))
     if fig5:
-        errors = {labels[n]: np.abs(np.array([[r[f] for f in ROW_FIELDS[14:20]]
-                                              for r in rows[n]], dtype=float)) for n in fig5}
-        fig = plots.per_dof_parallel_figure(errors, DOF_NAMES)
+        errors = {labels[n]: _abs_dof(rows[n]) for n in fig5}
+        light = {f"patch pose, {kind} (patch frame)"
+                 + ("" if len(patch_rows) == 1 else f", {labels[n]}"): E
+                 for n in patch_rows for kind in PATCH_CONSTRAINED
+                 if len(E := _abs_dof([p for p in patch_rows[n] if p["kind"] == kind]))}
+        fig = plots.per_dof_parallel_figure(errors, DOF_NAMES, light=light)
         fig.savefig(out / "fig_per_dof.png", dpi=110)
         plt.close(fig)
         written["per-DoF errors (Fig. 4)"] = "fig_per_dof.png"
@@ -759,7 +914,7 @@ def format_table(rows: Sequence[dict], seconds: bool = True) -> str:
 
 
 def _report(profile, data, seed, command, tables, summaries, figures, config, n_targets,
-            n_classical, names, seconds, trained, timings) -> str:
+            n_classical, names, seconds, trained, timings, patch_table) -> str:
     import torch
 
     from stablepose import __version__
@@ -825,8 +980,16 @@ def _report(profile, data, seed, command, tables, summaries, figures, config, n_
                                    "Fig. 4): |translation error| along the model's x, y, z "
                                    "axes (mm) and |rotation error| about them (degrees), "
                                    "symmetries resolved; thin lines are targets, thick lines "
-                                   "the means. Data: `per_dof.csv` (means, medians) and "
-                                   "`targets/NAME.csv` (per target).",
+                                   "the means. The light dashed lines (the paper's light "
+                                   "curves) are the mean errors of single patches' poses "
+                                   "(StablePose's patch head, asymmetric objects only), in "
+                                   "each patch's own frame about its centre: z is the plane "
+                                   "normal or cylinder axis, so a plane's loss constrains "
+                                   "tz, rx, ry and a cylinder's tx, ty, rx, ry; the other "
+                                   "DoFs it leaves free. Data: `per_dof.csv` (means, "
+                                   "medians), `per_dof_patches.csv` (per patch kind) and "
+                                   "`targets/NAME.csv`, `targets/NAME.patches.csv` (per "
+                                   "target, per patch).",
         "pose overlays": "Silhouettes of the estimates (coloured outline; title green when "
                          "ADI-correct) against the ground truth (white) on the test depth, "
                          "for the most visible targets. The poses are in `targets/NAME.csv`.",
@@ -836,7 +999,7 @@ def _report(profile, data, seed, command, tables, summaries, figures, config, n_
     lines += [
         "## Reading it",
         "",
-        _reading(profile, summaries, n_targets),
+        _reading(profile, summaries, n_targets, patch_table),
         "",
         "## Time per stage of this call (s)",
         "",
@@ -848,7 +1011,7 @@ def _report(profile, data, seed, command, tables, summaries, figures, config, n_
     return "\n".join(lines)
 
 
-def _reading(profile: str, summaries: dict, n_targets: int) -> str:
+def _reading(profile: str, summaries: dict, n_targets: int, patch_table: list[dict]) -> str:
     """What the numbers can and cannot show, written from the measured values."""
     text = []
     if profile == "tiny":
@@ -875,4 +1038,24 @@ def _reading(profile: str, summaries: dict, n_targets: int) -> str:
             f"ADI forgives a wrong pose whose surface lies near the right one: StablePose's "
             f"AR_MSSD (symmetry-aware maximum distance, BOP 2019) is {full['ar_mssd']:.3f} "
             f"beside its ADI recall of {full['adi']:.3f}; look at the overlays.")
+    for kind in PATCH_CONSTRAINED:
+        picked = [r for r in patch_table if r["kind"] == kind and r["method"] == "stablepose"]
+        if picked:
+            text.append(_patch_reading(kind, picked))
     return " ".join(text)
+
+
+def _patch_reading(kind: str, table: list[dict]) -> str:
+    """One sentence on a patch kind's constrained against free DoFs, from its six
+    :func:`per_dof_patch_table` rows."""
+
+    def mean(constrained: bool, unit: str) -> str:
+        picked = [r for r in table if r["constrained"] == constrained and r["unit"] == unit]
+        dofs = ", ".join(r["dof"] for r in picked)
+        return f"{np.mean([r['mean_abs'] for r in picked]):.1f} {unit} ({dofs})"
+
+    n = table[0]["n"]
+    return (f"Single {kind} patches' poses ({n} patch{'es' if n != 1 else ''} of asymmetric "
+            f"objects, patch frame): mean |error| {mean(True, 'mm')}, {mean(True, 'deg')} on "
+            f"the DoFs the {kind} loss constrains, against {mean(False, 'mm')}, "
+            f"{mean(False, 'deg')} on those it leaves free.")

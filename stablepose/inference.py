@@ -164,6 +164,16 @@ class PoseEstimate:
         n_patches: patches extracted from the crop.
         refined: whether ICP refined the pose.
         timings: seconds per stage: "crop", "patches", "groups", "network", "average", "icp".
+        patch_poses: (P, 4, 4) the patch head's pose of each patch the network saw
+            (hypothesis 0; model-to-camera, metres). P is at most ``n_patches`` (the
+            configuration's ``max_patches`` largest) and 0 for the PointNet++ baseline or a
+            failed estimate. A patch pose is trained by the point-to-plane / -axis loss only,
+            so it is free in the DoFs its patch leaves free (a plane's in-plane slide and
+            rotation about its normal; a cylinder's slide along and rotation about its axis).
+        patch_kinds: (P,) str, ``"plane"`` or ``"cylinder"``.
+        patch_centers: (P, 3) camera frame, metres: plane centre, or the axis point nearest
+            the cylinder patch's centroid (as the patch losses use them).
+        patch_dirs: (P, 3) camera frame: unit plane normal or cylinder axis (sign arbitrary).
     """
 
     T_m2c: np.ndarray | None
@@ -174,6 +184,10 @@ class PoseEstimate:
     n_patches: int = 0
     refined: bool = False
     timings: dict = field(default_factory=dict)
+    patch_poses: np.ndarray = field(default_factory=lambda: np.zeros((0, 4, 4)))
+    patch_kinds: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype="<U8"))
+    patch_centers: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
+    patch_dirs: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
 
     @property
     def ok(self) -> bool:
@@ -342,7 +356,23 @@ class StablePoseEstimator:
                               getattr(out, f"{head}_axis_dir")[b].double().numpy())
             else:
                 T = pose(getattr(out, f"{head}_quat")[b, 0], getattr(out, f"{head}_t")[b, 0])
-        return PoseEstimate(T, STATUS_OK, ROUTE_NAMES[route], group_poses, weights, n_patches)
+        return PoseEstimate(T, STATUS_OK, ROUTE_NAMES[route], group_poses, weights, n_patches,
+                            **self._patch_predictions(out, b, prepared))
+
+    def _patch_predictions(self, out, b: int, prepared) -> dict:
+        """The ``patch_*`` fields of :class:`PoseEstimate` for batch row ``b``."""
+        from stablepose.losses import PATCH_CYLINDER
+
+        P = 0 if self.config.method == "pointnet2" else prepared.n_patches
+        if P == 0:
+            return {}
+        quat = out.patch_quat[b, :P, 0].double().numpy()
+        t = out.patch_t[b, :P, 0].double().numpy()
+        return dict(patch_poses=geometry.make_transform(geometry.quat_to_matrix(quat), t),
+                    patch_kinds=np.where(prepared.patch_kind == PATCH_CYLINDER, "cylinder",
+                                         "plane").astype("<U8"),
+                    patch_centers=np.array(prepared.patch_point, np.float64),
+                    patch_dirs=np.array(prepared.patch_dir, np.float64))
 
     def _refine(self, estimate: PoseEstimate, sample, req: dict) -> PoseEstimate:
         from stablepose.refine import refine_icp

@@ -172,27 +172,35 @@ def recall_curves_figure(curves: list[dict], labels: dict | None = None):
     return fig
 
 
-def per_dof_parallel_figure(errors: dict, dof_names=("tx", "ty", "tz", "rx", "ry", "rz")):
+def per_dof_parallel_figure(errors: dict, dof_names=("tx", "ty", "tz", "rx", "ry", "rz"),
+                            light: dict | None = None):
     """Parallel coordinates of per-DoF pose errors (the paper's Fig. 4).
 
     Each method's targets are thin lines over the six axes, its mean a thick line. The first
     three axes are translation errors (mm), the last three rotation errors (degrees), on one
-    vertical scale each (left and right).
+    vertical scale each (left and right), up to the 95th percentile of the targets' errors or
+    the largest mean, whichever is larger.
 
     Args:
         errors: legend label -> (N, 6) absolute errors (mm, mm, mm, deg, deg, deg); rows with
             NaN (no pose) are skipped.
         dof_names: axis names.
+        light: legend label -> (N, 6) absolute errors drawn as a light dashed mean line only
+            (the paper's light curves: single patches' poses, in their patch frame).
 
     Returns:
         The matplotlib figure.
     """
     import matplotlib.pyplot as plt
 
-    fig, ax = plt.subplots(figsize=(8, 4.5), constrained_layout=True)
+    fig, ax = plt.subplots(figsize=(8, 5), layout="constrained")
     finite = [E[np.all(np.isfinite(E), axis=1)] for E in errors.values()]
-    t_max = max([float(np.percentile(E[:, :3], 95)) for E in finite if len(E)] + [1e-9])
-    r_max = max([float(np.percentile(E[:, 3:], 95)) for E in finite if len(E)] + [1e-9])
+    light_finite = [E[np.all(np.isfinite(E), axis=1)] for E in (light or {}).values()]
+    means = [E.mean(axis=0) for E in finite + light_finite if len(E)]
+    t_max = max([float(np.percentile(E[:, :3], 95)) for E in finite if len(E)]
+                + [float(m[:3].max()) for m in means] + [1e-9])
+    r_max = max([float(np.percentile(E[:, 3:], 95)) for E in finite if len(E)]
+                + [float(m[3:].max()) for m in means] + [1e-9])
     scale = np.array([t_max] * 3 + [r_max] * 3)
     x = np.arange(6)
     for k, (label, E) in enumerate(zip(errors, finite, strict=True)):
@@ -202,6 +210,11 @@ def per_dof_parallel_figure(errors: dict, dof_names=("tx", "ty", "tz", "rx", "ry
         if len(E):
             ax.plot(x, E.mean(axis=0) / scale, color=colour, linewidth=3,
                     label=f"{label} (n={len(E)})", marker="o")
+    for k, (label, E) in enumerate(zip(light or {}, light_finite, strict=True),
+                                   start=len(errors)):
+        if len(E):
+            ax.plot(x, E.mean(axis=0) / scale, color=f"C{k % 10}", alpha=0.5, linewidth=2,
+                    linestyle="--", marker="s", markersize=4, label=f"{label} (n={len(E)})")
     for xi in x:
         ax.axvline(xi, color="0.3", linewidth=0.8)
     ax.set_xticks(x, [f"{n}\n({'mm' if i < 3 else 'deg'})" for i, n in enumerate(dof_names)])
@@ -214,9 +227,13 @@ def per_dof_parallel_figure(errors: dict, dof_names=("tx", "ty", "tz", "rx", "ry
     right.set_ylabel("rotation error (degrees)")
     ax.set_ylim(0, 1.08)
     right.set_ylim(0, 1.08)
-    ax.set_title("Per-DoF pose errors, model frame (thin: targets, clipped at the 95th "
-                 "percentile; thick: mean)", fontsize=9)
-    ax.legend(fontsize=8, loc="upper left")
+    title = ("Per-DoF pose errors, model frame (thin: targets, clipped at the top of the "
+             "scale; thick: mean)")
+    if light_finite:
+        title += ("\ndashed: mean of single patches' poses, patch frame (z = plane normal or "
+                  "cylinder axis)")
+    ax.set_title(title, fontsize=9)
+    fig.legend(*ax.get_legend_handles_labels(), fontsize=8, loc="outside lower center", ncols=2)
     return fig
 
 

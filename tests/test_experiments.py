@@ -58,6 +58,53 @@ def test_per_dof_errors_bad_input():
         experiments.per_dof_errors(np.eye(4), np.eye(4), np.zeros((0, 3)))
 
 
+def _patch_case(kind: str, seed: int):
+    """A ground-truth pose and a patch (camera-frame centre, direction; model-frame too)."""
+    rng = np.random.default_rng(seed)
+    T_gt = make_transform(random_rotation(rng), [0.02, -0.01, 0.6])
+    c_m, d_m = rng.uniform(-0.03, 0.03, 3), rng.normal(size=3)
+    d_m /= np.linalg.norm(d_m)
+    return T_gt, T_gt[:3, :3] @ c_m + T_gt[:3, 3], T_gt[:3, :3] @ d_m, c_m, d_m
+
+
+def _about(c_m, axis, angle, slide=(0.0, 0.0, 0.0)):
+    """Model-frame motion: rotation by ``angle`` about ``axis`` through ``c_m``, then ``slide``."""
+    R = rotation_about_axis(axis, angle)
+    return make_transform(R, c_m - R @ c_m + np.asarray(slide))
+
+
+@pytest.mark.parametrize("kind", ["plane", "cylinder"])
+def test_patch_dof_errors_split_constrained_from_free(kind):
+    T_gt, c, d, c_m, d_m = _patch_case(kind, 3)
+    in_plane = np.cross(d_m, [1.0, 0, 0])
+    in_plane /= np.linalg.norm(in_plane)
+    constrained = [experiments.DOF_NAMES.index(n) for n in experiments.PATCH_CONSTRAINED[kind]]
+    free = [k for k in range(6) if k not in constrained]
+    # What the patch loss cannot see: about the direction, and along it (cylinder) or
+    # across it (plane).
+    slide = 0.01 * (d_m if kind == "cylinder" else in_plane)
+    invisible = T_gt @ _about(c_m, d_m, 0.3, slide)
+    # What it sees: a tilt of the direction about the patch centre, and a shift off the
+    # surface (along the normal / across the axis).
+    shift = 0.01 * (in_plane if kind == "cylinder" else d_m)
+    visible = T_gt @ _about(c_m, in_plane, 0.2, shift)
+    for T, zero, nonzero in ((invisible, constrained, free), (visible, free, constrained)):
+        for direction in (d, -3.0 * d):   # any length, either sign
+            e = experiments.patch_dof_errors(T, T_gt, c, direction)
+            np.testing.assert_allclose(e[zero], 0.0, atol=1e-12)
+            assert np.linalg.norm(e[[k for k in nonzero if k < 3]]) == pytest.approx(0.01)
+            assert np.linalg.norm(e[[k for k in nonzero if k >= 3]]) == pytest.approx(
+                0.3 if T is invisible else 0.2)
+    np.testing.assert_allclose(experiments.patch_dof_errors(T_gt, T_gt, c, d), 0.0, atol=1e-12)
+
+
+def test_patch_dof_errors_bad_input():
+    with pytest.raises(ValueError, match="direction"):
+        experiments.patch_dof_errors(np.eye(4), np.eye(4), [0, 0, 1], [0, 0, 0])
+    with pytest.raises(ValueError, match="T_patch"):
+        experiments.patch_dof_errors(np.zeros((4, 4)), np.eye(4), [0, 0, 1], [0, 0, 1])
+
+
 def test_variants_cover_the_paper_ablations():
     by_name = {v.name: v for v in experiments.VARIANTS}
     assert by_name["one_patch"].overrides == {"group_size": 1}
@@ -83,8 +130,11 @@ def reproduced(tmp_path_factory):
     out = tmp_path_factory.mktemp("repro")
     first = experiments.reproduce("tiny", out, variants=VARIANTS, classical=["ppf"], epochs=2,
                                   max_classical_targets=3, progress=False)
+    cached = {p.name: p.stat().st_mtime_ns for p in (out / "targets").iterdir()}
     second = experiments.reproduce("tiny", out, variants=VARIANTS, classical=["ppf"], epochs=2,
                                    max_classical_targets=3, progress=False)
+    second["cache_unchanged"] = cached == {p.name: p.stat().st_mtime_ns
+                                           for p in (out / "targets").iterdir()}
     return out, first, second
 
 
@@ -150,9 +200,63 @@ def test_recall_tables_include_every_requested_variant(reproduced):
     assert all(math.isfinite(float(r["mean_abs"])) for r in dof)
 
 
+def test_per_patch_errors_of_stablepose(reproduced):
+    out, _, _ = reproduced
+    patches = _read_csv(out / "targets" / "stablepose.patches.csv")
+    with open(out / "targets" / "stablepose.patches.csv") as f:
+        assert tuple(f.readline().strip().split(",")) == experiments.PATCH_FIELDS
+    assert patches, "the tiny test split has asymmetric objects with patches"
+    from stablepose.data.bop import BopDataset
+
+    info = BopDataset(out / "data", "test").models_info
+    assert {info[int(r["obj_id"])]["symmetry_class"] for r in patches} == {"none"}
+    assert {r["kind"] for r in patches} <= {"plane", "cylinder"}
+    # only the variants of PATCH_CURVES (and trained with patch losses) get patch rows
+    assert not (out / "targets" / "no_patch_pose.patches.csv").exists()
+    assert not (out / "targets" / "two_patch.patches.csv").exists()
+
+    table = _read_csv(out / "per_dof_patches.csv")
+    assert tuple(table[0]) == experiments.PATCH_TABLE_FIELDS
+    kinds = {r["kind"] for r in patches}
+    assert {(r["method"], r["kind"]) for r in table} == {("stablepose", k) for k in kinds}
+    for r in table:
+        assert (r["constrained"] == "True") == (r["dof"]
+                                                in experiments.PATCH_CONSTRAINED[r["kind"]])
+        column = experiments.DOF_FIELDS[experiments.DOF_NAMES.index(r["dof"])]
+        values = [abs(float(p[column])) for p in patches if p["kind"] == r["kind"]]
+        assert int(r["n"]) == len(values)
+        assert float(r["mean_abs"]) == pytest.approx(np.mean(values))
+    report = (out / "report.md").read_text()
+    assert all(f"Single {kind} patches' poses" in report for kind in kinds)
+
+
+def test_patch_errors_need_a_trained_patch_head(reproduced):
+    from stablepose.data.bop import BopDataset
+
+    out, _, _ = reproduced
+    with pytest.raises(ValueError, match="patch_errors"):
+        experiments.evaluate_run(out / "runs" / "no_patch_pose", BopDataset(out / "data", "test"),
+                                 patch_errors=True, progress=False)
+
+
+def test_old_cache_without_patch_rows_is_evaluated_again(reproduced, tmp_path):
+    import shutil
+
+    out, _, _ = reproduced
+    shutil.copytree(out / "runs" / "stablepose", tmp_path / "runs" / "stablepose")
+    (tmp_path / "targets").mkdir()
+    shutil.copy2(out / "targets" / "stablepose.csv", tmp_path / "targets")
+    result = experiments.reproduce("tiny", tmp_path, data=out / "data", variants=["stablepose"],
+                                   classical=[], epochs=2, progress=False)
+    assert result["trained"] == []
+    assert _read_csv(tmp_path / "targets" / "stablepose.patches.csv") == _read_csv(
+        out / "targets" / "stablepose.patches.csv")
+    assert _read_csv(tmp_path / "per_dof_patches.csv") == _read_csv(out / "per_dof_patches.csv")
+
+
 def test_resuming_a_complete_reproduce_trains_nothing(reproduced):
     out, first, second = reproduced
-    assert second["trained"] == []
+    assert second["trained"] == [] and second["cache_unchanged"]
     assert second["main"] == first["main"] and second["ablation"] == first["ablation"]
     assert "all runs were complete" in (out / "report.md").read_text()
 

@@ -95,6 +95,27 @@ def test_estimate_pose_end_to_end(estimator, test_frames):
     # One at a time gives the same poses as the batch (deterministic, padding-independent).
     single = inference.estimate_pose(**requests[0], model=estimator)
     assert_close(single.T_m2c, results[0].T_m2c, atol=1e-5, what="batched vs single")
+    assert_close(single.patch_poses, results[0].patch_poses, atol=1e-5, what="patch poses")
+
+
+def test_estimate_pose_returns_the_patch_poses(estimator, test_frames):
+    ds, frames = test_frames
+    results = estimator.estimate_batch(_requests(ds, frames))
+    kept = estimator.config.max_patches
+    assert any(len(est.patch_poses) > 0 for est in results)
+    for est in results:
+        P = len(est.patch_poses)
+        assert P == min(est.n_patches, kept)    # every patch the network saw, in its order
+        assert est.patch_poses.shape == (P, 4, 4) and est.patch_kinds.shape == (P,)
+        assert est.patch_centers.shape == est.patch_dirs.shape == (P, 3)
+        assert set(est.patch_kinds) <= {"plane", "cylinder"}
+        if P:
+            geometry.check_rigid(est.patch_poses)
+            assert_close(np.linalg.norm(est.patch_dirs, axis=1), np.ones(P), atol=1e-6,
+                         what="unit directions")
+            # camera frame, in front of the camera, near the object's pose
+            assert np.all(est.patch_centers[:, 2] > 0)
+            assert np.all(np.linalg.norm(est.patch_centers - est.T_m2c[:3, 3], axis=1) < 0.5)
 
 
 def test_estimate_pose_with_icp(estimator, test_frames):
@@ -112,6 +133,7 @@ def test_bad_observations_give_a_status_not_an_exception(estimator, test_frames)
     info = ds.models_info[inst.obj_id]
     empty = estimator.estimate(frame.depth, frame.camera, np.zeros_like(inst.mask_visib), info)
     assert (empty.status, empty.T_m2c) == ("empty mask", None)
+    assert empty.patch_poses.shape == (0, 4, 4) and empty.patch_centers.shape == (0, 3)
     nan_depth = np.full_like(frame.depth, np.nan)
     assert estimator.estimate(nan_depth, frame.camera, inst.mask_visib, info).status.startswith(
         "no valid depth")
@@ -136,3 +158,4 @@ def test_pointnet2_baseline_always_takes_the_object_route(tiny_dataset, test_fra
     ds, frames = test_frames
     results = inference.StablePoseEstimator(run).estimate_batch(_requests(ds, frames))
     assert {r.route for r in results} == {"object fallback"}
+    assert all(r.patch_poses.shape == (0, 4, 4) and len(r.patch_kinds) == 0 for r in results)
