@@ -11,6 +11,7 @@ figures. Output folder::
     OUT/runs/NAME/          one training run per variant (stablepose.train run folders)
     OUT/targets/NAME.csv    per-target errors of each method (also the evaluation cache)
     OUT/targets/NAME.patches.csv  per-patch errors of single patches' poses (``stablepose``)
+    OUT/targets/stablepose_icp.csv  the ``stablepose`` run refined by ICP (the kit's row)
     OUT/main_table.csv      method, ADI / VSD recall (SiSo), seconds per object, paper's
     OUT/ablation_table.csv  the same for the ablations
     OUT/recall_curves.csv   recall against the ADI threshold (x diameter) and the VSD threshold
@@ -140,6 +141,11 @@ CLASSICAL: dict[str, dict] = {
                  paper_seconds=None),
 }
 """Classical depth-only peers (stablepose.baselines) and the paper's numbers where it has them."""
+
+ICP_ROW, ICP_LABEL = "stablepose_icp", "StablePose + ICP (kit; not in the paper)"
+"""The main table's extra row: the ``stablepose`` run with every pose refined by the kit's ICP
+against the classical peers' model cloud, so that it can be set against PPF + ICP and FPFH +
+RANSAC + ICP on equal terms (the paper reports StablePose without refinement)."""
 
 PAPER_SECONDS = {"stablepose": 0.4, "pointnet2": 0.4}
 """The paper's inference time per object (T-LESS table), seconds."""
@@ -350,6 +356,16 @@ class _Evaluator:
                 renderer=Renderer([self.dataset.model(obj_id)]))
         return self._cache[obj_id]
 
+    def icp_cloud(self, obj_id: int) -> tuple[np.ndarray, np.ndarray]:
+        """Model points and normals for ICP: the classical peers' cloud (same count, seed)."""
+        obj = self.object(obj_id)
+        if "icp_cloud" not in obj:
+            from stablepose.baselines import model_cloud
+
+            obj["icp_cloud"] = model_cloud(self.dataset.model(obj_id), CLASSICAL_POINTS,
+                                           seed=self.seed)
+        return obj["icp_cloud"]
+
     def row(self, method: str, target: Target, frame, T_est, status: str, route: str,
             seconds: float) -> dict:
         obj = self.object(target.obj_id)
@@ -394,12 +410,12 @@ def _by_frame(targets: Sequence[Target]) -> dict[tuple[int, int], list[Target]]:
 
 def evaluate_run(run_dir, dataset: BopDataset, targets: Sequence[Target] | None = None,
                  method: str | None = None, seed: int = 0, progress: bool = True,
-                 patch_errors: bool = False) -> list[dict]:
+                 patch_errors: bool = False, icp: bool = False) -> list[dict]:
     """Per-target errors of a trained run (StablePose or a variant) on the test targets.
 
     Every target of a frame is estimated in one batch (one network pass), from the depth,
     the camera and the ground-truth visible mask as the detection (see the module
-    docstring); no ICP.
+    docstring); no ICP unless ``icp``.
 
     Args:
         run_dir: a ``stablepose train`` run folder.
@@ -411,6 +427,8 @@ def evaluate_run(run_dir, dataset: BopDataset, targets: Sequence[Target] | None 
         patch_errors: also measure the single patches' poses: each row gets ``patches``, its
             list of :data:`PATCH_FIELDS` rows (empty for symmetric objects). Needs a run
             trained with the patch losses.
+        icp: refine every pose with the kit's coarse-to-fine ICP against the same model
+            cloud the classical peers use (:data:`CLASSICAL_POINTS` points); not in the paper.
 
     Returns:
         One dict per target with the fields of :data:`ROW_FIELDS`; ``seconds`` is the
@@ -436,7 +454,10 @@ def evaluate_run(run_dir, dataset: BopDataset, targets: Sequence[Target] | None 
         requests = [dict(depth=frame.depth, camera=frame.camera,
                          mask=frame.instances[t.gt_index].mask_visib,
                          object_info=evaluator.object(t.obj_id)["info"]) for t in group]
-        for t, est in zip(group, estimator.estimate_batch(requests), strict=True):
+        if icp:
+            for req, t in zip(requests, group, strict=True):
+                req["model_points"], req["model_normals"] = evaluator.icp_cloud(t.obj_id)
+        for t, est in zip(group, estimator.estimate_batch(requests, icp=icp), strict=True):
             rows.append(evaluator.row(method, t, frame, est.T_m2c if est.ok else None,
                                       est.status, est.route, est.seconds))
             if patch_errors:
@@ -710,6 +731,15 @@ def reproduce(profile: str = "tiny", out_dir="reproduce", data=None, seed: int =
                 _write_target_rows(patch_cache, patch_rows[name], PATCH_FIELDS)
             _write_target_rows(cache, rows[name])
         timings[f"evaluate {name}"] = time.perf_counter() - tic
+    if "stablepose" in names:
+        tic = time.perf_counter()
+        run, cache = out / "runs" / "stablepose", out / "targets" / f"{ICP_ROW}.csv"
+        rows[ICP_ROW] = _cached_rows(cache, run / "last.pt")
+        if rows[ICP_ROW] is None:
+            rows[ICP_ROW] = evaluate_run(run, dataset, targets, ICP_ROW, seed, progress,
+                                         icp=True)
+            _write_target_rows(cache, rows[ICP_ROW])
+        timings[f"evaluate {ICP_ROW}"] = time.perf_counter() - tic
     cap = CLASSICAL_MAX_TARGETS[profile] if max_classical_targets is None \
         else max_classical_targets
     classical_targets = test_targets(dataset, max_targets=cap, seed=seed)
@@ -769,6 +799,9 @@ def _tables(names: Sequence[str], peers: Sequence[str], summaries: dict) -> dict
 
     main = [row(n, known[n].label, known[n].paper_adi, known[n].paper_vsd, PAPER_SECONDS.get(n))
             for n in names if "main" in known[n].tables]
+    if ICP_ROW in summaries:
+        after = 1 + [r["method"] for r in main].index("stablepose")
+        main.insert(after, row(ICP_ROW, ICP_LABEL, None, None, None))
     main += [row(p, CLASSICAL[p]["label"], CLASSICAL[p]["paper_adi"], CLASSICAL[p]["paper_vsd"],
                  CLASSICAL[p]["paper_seconds"]) for p in peers]
     ablation = [row(n, known[n].label, known[n].paper_adi, known[n].paper_vsd, None)
@@ -809,7 +842,7 @@ def _figures(out: Path, rows: dict, patch_rows: dict, patch_table: list[dict],
     from stablepose import plots
 
     written = {}
-    labels = {**{n: v.label for n, v in known.items()},
+    labels = {**{n: v.label for n, v in known.items()}, ICP_ROW: ICP_LABEL,
               **{n: c["label"] for n, c in CLASSICAL.items()}}
 
     curves = [c for r in rows.values() for c in recall_curves(r)]
@@ -942,7 +975,9 @@ def _report(profile, data, seed, command, tables, summaries, figures, config, n_
         "",
         f"Test targets: the {n_targets} instances of the test split at least 10 % visible; "
         "detections are the ground-truth visible masks (every method gets the same perfect "
-        "segmentation), one estimate per target, no ICP for the learned methods. BOP 2018 "
+        "segmentation), one estimate per target, no ICP for the learned methods except the "
+        f"row `{ICP_ROW}` (the kit's addition: the StablePose run refined by the same ICP "
+        "and model cloud as the classical peers). BOP 2018 "
         "SiSo: correct if ADI < 0.1 x diameter, or e_VSD < 0.3 with delta 15 mm, tau 20 mm. "
         f"The classical peers run on {n_classical} of them "
         + ("(all)." if n_classical == n_targets else "(a seeded random subset).")

@@ -160,7 +160,8 @@ def test_reproduce_writes_report_csvs_and_figures(reproduced):
     out, first, _ = reproduced
     for name in ("report.md", "main_table.csv", "ablation_table.csv", "recall_curves.csv",
                  "per_dof.csv", "fig_recall_curves.png", "fig_per_dof.png",
-                 "fig_overlays.png", *(f"targets/{n}.csv" for n in VARIANTS + ["ppf"])):
+                 "fig_overlays.png",
+                 *(f"targets/{n}.csv" for n in VARIANTS + ["stablepose_icp", "ppf"])):
         assert (out / name).is_file() and (out / name).stat().st_size > 0, name
     assert first["trained"] == VARIANTS
 
@@ -185,13 +186,30 @@ def test_report_numbers_equal_the_csvs(reproduced):
         assert int(row["n_targets"]) == len(records)
 
 
+def test_icp_row_refines_the_stablepose_run(reproduced):
+    out, _, _ = reproduced
+    plain = {(r["scene_id"], r["im_id"], r["gt_index"]): r
+             for r in _read_csv(out / "targets" / "stablepose.csv")}
+    refined = _read_csv(out / "targets" / "stablepose_icp.csv")
+    assert len(refined) == len(plain)
+    moved = 0
+    for r in refined:
+        p = plain[(r["scene_id"], r["im_id"], r["gt_index"])]
+        assert r["route"] == p["route"] and r["status"] == p["status"]
+        if r["pose"]:
+            moved += not np.allclose(np.array(r["pose"].split(), float),
+                                     np.array(p["pose"].split(), float), atol=1e-6)
+            assert float(r["seconds"]) > float(p["seconds"])     # ICP is timed with it
+    assert moved > 0
+
+
 def test_recall_tables_include_every_requested_variant(reproduced):
     out, first, _ = reproduced
-    assert [r["method"] for r in first["main"]] == ["stablepose", "ppf"]
+    assert [r["method"] for r in first["main"]] == ["stablepose", "stablepose_icp", "ppf"]
     assert [r["method"] for r in first["ablation"]] == ["no_patch_pose", "two_patch",
                                                         "stablepose"]
     curves = _read_csv(out / "recall_curves.csv")
-    assert {r["method"] for r in curves} == set(VARIANTS) | {"ppf"}
+    assert {r["method"] for r in curves} == set(VARIANTS) | {"stablepose_icp", "ppf"}
     recall = [float(r["recall"]) for r in curves if r["method"] == "stablepose"
               and r["metric"] == "adi"]
     assert recall == sorted(recall) and recall[0] == 0.0   # non-decreasing from 0
