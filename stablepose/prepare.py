@@ -64,8 +64,8 @@ from stablepose.model.network import SYM_CONTINUOUS, SYM_DISCRETE, SYM_NONE, Pat
 from stablepose.model.profiles import NetworkProfile, get_profile
 from stablepose.patches import PatchParams, extract_patches
 
-__all__ = ["CACHE_VERSION", "POOL_FACTOR", "PrepareSettings", "SampleRecord", "PreparedSample",
-           "sample_rng", "record_from_sample", "prepare_sample", "prepare_dataset",
+__all__ = ["CACHE_VERSION", "POOL_FACTOR", "PrepareSettings", "SampleLabels", "SampleRecord",
+           "PreparedSample", "sample_rng", "record_from_sample", "prepare_sample", "prepare_dataset",
            "PreparedDataset", "collate"]
 
 #: Bumped whenever what a record holds or how it is computed changes.
@@ -131,19 +131,17 @@ def sample_rng(seed: int, ids, epoch: int | None = 0) -> np.random.Generator:
 
 
 @dataclass
-class PreparedSample:
-    """One object, ready for :func:`collate`: fixed per-profile point counts, numpy arrays.
+class SampleLabels:
+    """What a cached record and its fixed-size draw share: the object's patches (geometry,
+    not points), groups, symmetries and ground truth.
 
     P patches (may be 0), G groups (may be 0), k patches per group; camera frame, metres.
 
     Attributes:
-        patch_points: (P, n_patch_points, 3) float32, network input per patch.
-        loss_points: (P, n_loss_points, 3) float32, points of the patch losses (Eqs. 2-3).
         patch_kind: (P,) int64, PATCH_PLANE or PATCH_CYLINDER.
         patch_point: (P, 3) float64, plane centre or the axis point nearest the centroid.
         patch_dir: (P, 3) float64, unit plane normal or unit axis direction.
         patch_radius: (P,) float64, cylinder radius (0 for planes).
-        object_points: (n_object_points, 3) float32, the whole visible object.
         groups: (G, k) int64, patch indices, ascending within a group, best group first.
         group_scores: (G,) float64, the strategy's scores.
         sym_class: SYM_NONE, SYM_DISCRETE or SYM_CONTINUOUS.
@@ -153,17 +151,15 @@ class PreparedSample:
             (zeros for other objects).
         axis_flip: the object's symmetries also reverse that axis (its sign is meaningless).
         T_m2c: (4, 4) float64 ground-truth pose.
-        model_points: (n_model_points, 3) float32, model frame.
+        model_points: (n_model_points, 3) float32, model frame (a record keeps the most any
+            profile needs; a draw keeps its profile's count).
         obj_id, scene_id, im_id, gt_index: provenance.
     """
 
-    patch_points: np.ndarray
-    loss_points: np.ndarray
     patch_kind: np.ndarray
     patch_point: np.ndarray
     patch_dir: np.ndarray
     patch_radius: np.ndarray
-    object_points: np.ndarray
     groups: np.ndarray
     group_scores: np.ndarray
     sym_class: int
@@ -183,49 +179,44 @@ class PreparedSample:
     def n_patches(self) -> int:
         return len(self.patch_kind)
 
+    @property
+    def ids(self) -> tuple[int, int, int]:
+        return self.scene_id, self.im_id, self.gt_index
+
+
+@dataclass
+class PreparedSample(SampleLabels):
+    """One object, ready for :func:`collate`: the :class:`SampleLabels` plus fixed per-profile
+    point sets (float32, camera frame, metres).
+
+    Attributes:
+        patch_points: (P, n_patch_points, 3) network input per patch.
+        loss_points: (P, n_loss_points, 3) points of the patch losses (Eqs. 2-3).
+        object_points: (n_object_points, 3) the whole visible object.
+    """
+
+    patch_points: np.ndarray
+    loss_points: np.ndarray
+    object_points: np.ndarray
+
 
 _IDS = ("obj_id", "scene_id", "im_id", "gt_index", "sym_class", "n_poses")
 
 
 @dataclass
-class SampleRecord:
-    """What the cache stores for one sample: patches, groups, point pools (variable sizes).
+class SampleRecord(SampleLabels):
+    """What the cache stores for one sample: the :class:`SampleLabels` plus point pools of
+    variable sizes (float32, camera frame, metres) to draw from.
 
-    Attributes (P patches; camera frame, metres):
-        patch_kind, patch_point, patch_dir, patch_radius: as in :class:`PreparedSample`.
+    Attributes:
         patch_start: (P + 1,) int64; patch i's pool is ``patch_pool[start[i]:start[i+1]]``.
-        patch_pool: (sum, 3) float32, a random subset of each patch's points.
-        object_pool: (m, 3) float32, a random subset of the valid points of the crop.
-        groups, group_scores, sym_class, n_poses, symmetries, axis_point, axis_dir, axis_flip,
-            T_m2c, model_points, obj_id, scene_id, im_id, gt_index: as in
-            :class:`PreparedSample`.
+        patch_pool: (sum, 3) a random subset of each patch's points.
+        object_pool: (m, 3) a random subset of the valid points of the crop.
     """
 
-    patch_kind: np.ndarray
-    patch_point: np.ndarray
-    patch_dir: np.ndarray
-    patch_radius: np.ndarray
     patch_start: np.ndarray
     patch_pool: np.ndarray
     object_pool: np.ndarray
-    groups: np.ndarray
-    group_scores: np.ndarray
-    sym_class: int
-    n_poses: int
-    symmetries: np.ndarray
-    axis_point: np.ndarray
-    axis_dir: np.ndarray
-    axis_flip: bool
-    T_m2c: np.ndarray
-    model_points: np.ndarray
-    obj_id: int
-    scene_id: int
-    im_id: int
-    gt_index: int
-
-    @property
-    def ids(self) -> tuple[int, int, int]:
-        return self.scene_id, self.im_id, self.gt_index
 
     def resample(self, profile: NetworkProfile | str, rng: np.random.Generator
                  ) -> PreparedSample:
@@ -241,9 +232,8 @@ class SampleRecord:
         if len(self.model_points) < p.n_model_points:
             raise ValueError(f"model_points: profile {p.name!r} needs {p.n_model_points}, the "
                              f"record has {len(self.model_points)}")
-        kept = {f.name: getattr(self, f.name) for f in fields(PreparedSample)
-                if hasattr(self, f.name)}
-        return PreparedSample(**{**kept, "patch_points": patch_points,
+        labels = {f.name: getattr(self, f.name) for f in fields(SampleLabels)}
+        return PreparedSample(**{**labels, "patch_points": patch_points,
                                  "loss_points": loss_points,
                                  "object_points": _draw(self.object_pool, p.n_object_points, rng),
                                  "model_points": self.model_points[:p.n_model_points]})
