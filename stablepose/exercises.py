@@ -528,10 +528,7 @@ def _partial_cylinder(rng: np.random.Generator, n: int, radius: float, arc: floa
     """A visible arc of a cylinder with a random axis 60 cm away; returns points, normals, truth."""
     axis = geometry.random_rotation(rng)[:, 2]
     centre = np.array([0.05, -0.02, 0.6])
-    helper = np.array([1.0, 0, 0]) if abs(axis[0]) < 0.9 else np.array([0, 1.0, 0])
-    e1 = np.cross(axis, helper)
-    e1 /= np.linalg.norm(e1)
-    e2 = np.cross(axis, e1)
+    e1, e2 = geometry.perpendicular_basis(axis)
     theta = rng.uniform(-arc / 2, arc / 2, n)
     h = rng.uniform(-0.03, 0.03, n)
     radial = np.cos(theta)[:, None] * e1 + np.sin(theta)[:, None] * e2
@@ -822,9 +819,7 @@ def _nudge(deg: float, shift, axis=(1.0, 2.0, 3.0)) -> np.ndarray:
 def _tilted_plane(rng: np.random.Generator, normal, centre, n: int = 400, noise: float = 5e-4):
     """Points of a 4 cm square patch with unit ``normal`` (towards the camera) around ``centre``."""
     normal = np.asarray(normal, dtype=np.float64) / np.linalg.norm(normal)
-    e1 = np.cross(normal, [1.0, 0, 0] if abs(normal[0]) < 0.9 else [0, 1.0, 0])
-    e1 /= np.linalg.norm(e1)
-    e2 = np.cross(normal, e1)
+    e1, e2 = geometry.perpendicular_basis(normal)
     uv = rng.uniform(-0.02, 0.02, size=(n, 2))
     pts = centre + uv[:, :1] * e1 + uv[:, 1:] * e2 + rng.normal(scale=noise, size=(n, 1)) * normal
     return pts, normal, float(normal @ centre)
@@ -1352,9 +1347,7 @@ def _free_basis(kind: str, point: np.ndarray, direction: np.ndarray) -> np.ndarr
     """Twists [omega, v] (model frame) that keep the surface on itself to first order."""
     d = direction / np.linalg.norm(direction)
     if kind == "plane":
-        e1 = np.cross(d, [1.0, 0, 0] if abs(d[0]) < 0.9 else [0, 1.0, 0])
-        e1 /= np.linalg.norm(e1)
-        e2 = np.cross(d, e1)
+        e1, e2 = geometry.perpendicular_basis(d)
         z = np.zeros(3)
         return np.array([np.r_[d, np.cross(point, d)], np.r_[z, e1], np.r_[z, e2]])
     return np.array([np.r_[d, np.cross(point, d)], np.r_[np.zeros(3), d]])

@@ -75,7 +75,7 @@ from scipy.spatial.transform import Rotation
 
 from stablepose.data.bop import BopDataset, atomic_write_bytes
 from stablepose.data.generate import TEST_SPLIT
-from stablepose.geometry import apply, check_pose, invert
+from stablepose.geometry import apply, check_pose, invert, perpendicular_basis
 from stablepose.metrics import (
     MIN_VISIB_FRACT,
     SISO_ADD_THRESHOLD,
@@ -264,13 +264,12 @@ def _patch_frame(z) -> np.ndarray:
     """(3, 3) rows ``x, y, z``: a right-handed orthonormal frame whose z axis is along ``z``.
 
     Fixed rule: ``x`` is the unit component of the x axis (the y axis when ``z`` is within
-    about 25 degrees of x) perpendicular to ``z``; ``y = z cross x``.
+    about 25 degrees of x) perpendicular to ``z``; ``y = z cross x``. That is ``x, y = -e2, e1``
+    of :func:`stablepose.geometry.perpendicular_basis`.
     """
     z = z / np.linalg.norm(z)
-    helper = np.array([1.0, 0, 0]) if abs(z[0]) < 0.9 else np.array([0, 1.0, 0])
-    x = helper - (helper @ z) * z
-    x /= np.linalg.norm(x)
-    return np.stack([x, np.cross(z, x), z])
+    e1, e2 = perpendicular_basis(z)
+    return np.stack([-e2, e1, z])
 
 
 def patch_dof_errors(T_patch, T_gt, center, direction) -> np.ndarray:

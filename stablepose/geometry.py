@@ -23,6 +23,7 @@ __all__ = [
     "rotation_angle",
     "random_rotation",
     "skew",
+    "perpendicular_basis",
     "check_rigid",
     "check_pose",
 ]
@@ -193,6 +194,24 @@ def skew(v) -> np.ndarray:
     x, y, z = np.moveaxis(v, -1, 0)
     zero = np.zeros_like(x)
     return np.stack([zero, -z, y, z, zero, -x, -y, x, zero], axis=-1).reshape(v.shape + (3,))
+
+
+def perpendicular_basis(direction) -> tuple[np.ndarray, np.ndarray]:
+    """Two unit vectors ``e1, e2 (3,)`` perpendicular to ``direction (3,)`` (any non-zero length).
+
+    Fixed rule, with ``d`` the normalised direction: a helper axis ``h`` is x, or y when
+    ``|d_x| >= 0.9`` (``d`` within about 25 degrees of x); ``e1 = normalize(d x h)`` and
+    ``e2 = d x e1``, so ``(e1, e2, d)`` is a right-handed orthonormal frame (``e1 x e2 = d``).
+    """
+    d = _as_array(direction, "direction", (3,))
+    norm = np.linalg.norm(d)
+    if d.ndim != 1 or norm < 1e-12:
+        raise ValueError(f"direction: expected one non-zero 3-vector, found {d!r}")
+    d = d / norm
+    helper = np.array([1.0, 0, 0]) if abs(d[0]) < 0.9 else np.array([0, 1.0, 0])
+    e1 = np.cross(d, helper)
+    e1 /= np.linalg.norm(e1)
+    return e1, np.cross(d, e1)
 
 
 def rotation_about_axis(axis, angle) -> np.ndarray:

@@ -116,8 +116,7 @@ def pose_from_axis(axis_point, axis_dir, model_axis_point, model_axis_dir) -> np
         if cos > 0:
             R = np.eye(3)
         else:  # opposite: half a turn about any axis perpendicular to a
-            helper = np.array([1.0, 0, 0]) if abs(a[0]) < 0.9 else np.array([0, 1.0, 0])
-            R = geometry.rotation_about_axis(np.cross(a, helper), np.pi)
+            R = geometry.rotation_about_axis(geometry.perpendicular_basis(a)[0], np.pi)
     else:
         R = geometry.rotation_about_axis(cross, np.arctan2(np.linalg.norm(cross), cos))
     t = np.asarray(axis_point, dtype=np.float64) - R @ np.asarray(model_axis_point, float)

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from stablepose.geometry import perpendicular_basis
 from stablepose.stability import StabilityReport
 
 __all__ = ["draw_slippable_motions", "set_equal_3d", "label_colors", "draw_labels", "draw_cells"]
@@ -44,10 +45,7 @@ def draw_slippable_motions(ax, points: np.ndarray, report: StabilityReport,
         start = motion.point - a * length
         ax.quiver(*start, *(2 * a * length), color="tab:blue", linewidth=2,
                   arrow_length_ratio=0.1)
-        helper = np.array([1.0, 0, 0]) if abs(a[0]) < 0.9 else np.array([0, 1.0, 0])
-        e1 = np.cross(a, helper)
-        e1 /= np.linalg.norm(e1)
-        e2 = np.cross(a, e1)
+        e1, e2 = perpendicular_basis(a)
         phi = np.linspace(0, 1.6 * np.pi, 40)
         arc = motion.point + 0.5 * length * (np.cos(phi)[:, None] * e1 + np.sin(phi)[:, None] * e2)
         ax.plot(*arc.T, color="tab:blue", linewidth=1.5)

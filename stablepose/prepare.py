@@ -65,8 +65,8 @@ from stablepose.model.profiles import NetworkProfile, get_profile
 from stablepose.patches import PatchParams, extract_patches
 
 __all__ = ["CACHE_VERSION", "POOL_FACTOR", "PrepareSettings", "SampleLabels", "SampleRecord",
-           "PreparedSample", "sample_rng", "record_from_sample", "prepare_sample", "prepare_dataset",
-           "PreparedDataset", "collate"]
+           "PreparedSample", "sample_rng", "record_from_sample", "prepare_sample",
+           "prepare_dataset", "PreparedDataset", "collate"]
 
 #: Bumped whenever what a record holds or how it is computed changes.
 CACHE_VERSION = 2  # 2: records carry axis_flip

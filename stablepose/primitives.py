@@ -11,6 +11,8 @@ from collections.abc import Callable
 
 import numpy as np
 
+from stablepose.geometry import perpendicular_basis
+
 __all__ = [
     "sample_plane",
     "sample_cylinder",
@@ -27,10 +29,7 @@ def sample_plane(n: int, rng: np.random.Generator, size: float = 0.05,
     """A square of side ``size`` through the origin with unit ``normal``."""
     nrm = np.asarray(normal, dtype=np.float64)
     nrm = nrm / np.linalg.norm(nrm)
-    helper = np.array([1.0, 0, 0]) if abs(nrm[0]) < 0.9 else np.array([0, 1.0, 0])
-    e1 = np.cross(nrm, helper)
-    e1 /= np.linalg.norm(e1)
-    e2 = np.cross(nrm, e1)
+    e1, e2 = perpendicular_basis(nrm)
     uv = rng.uniform(-size / 2, size / 2, size=(n, 2))
     return uv[:, :1] * e1 + uv[:, 1:] * e2, np.tile(nrm, (n, 1))
 

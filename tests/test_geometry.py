@@ -84,6 +84,35 @@ def test_quat_mean_is_sign_invariant_and_weighted(rng):
     assert 0.05 < angle < 0.15
 
 
+def test_perpendicular_basis_is_a_right_handed_orthonormal_frame(rng):
+    near_x = np.array([0.95, 0.3, 0.1])        # |d_x| > 0.9 once normalised: helper y
+    near_y = np.array([0.05, 0.99, -0.1])
+    directions = [*rng.normal(size=(50, 3)), [1.0, 0, 0], [0, 1.0, 0], [0, 0, 1.0], near_x,
+                  near_y, -near_x]
+    for raw in directions:
+        d = np.asarray(raw) / np.linalg.norm(raw)
+        e1, e2 = g.perpendicular_basis(d)
+        frame = np.stack([e1, e2, d])
+        assert_close(frame @ frame.T, np.eye(3), atol=1e-15, what=f"frame of {d}")
+        assert_close(np.cross(e1, e2), d, atol=1e-15, what="e1 x e2")
+        helper = [0, 1.0, 0] if abs(d[0]) >= 0.9 else [1.0, 0, 0]
+        assert abs(e1 @ helper) < 1e-15      # the fixed rule: e1 = normalize(d x helper)
+        for scale in (-3.0, 1e-3, 250.0):    # any non-zero length, either sign
+            f1, f2 = g.perpendicular_basis(scale * d)
+            sign = np.sign(scale)
+            assert_close(np.stack([f1, f2]), np.stack([sign * e1, e2]), atol=1e-15,
+                         what=f"basis of {scale} * d")
+
+
+def test_perpendicular_basis_rejects_zero_and_batches():
+    with pytest.raises(ValueError, match="non-zero"):
+        g.perpendicular_basis([0.0, 0.0, 0.0])
+    with pytest.raises(ValueError, match="direction"):
+        g.perpendicular_basis(np.ones((2, 3)))
+    with pytest.raises(ValueError, match="direction"):
+        g.perpendicular_basis([0.0, 1.0])
+
+
 @pytest.mark.parametrize("call, message", [
     (lambda: g.make_transform(np.eye(2), np.zeros(3)), "R"),
     (lambda: g.apply(np.eye(4), np.zeros((5, 2))), "points"),

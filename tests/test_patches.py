@@ -173,14 +173,15 @@ def test_full_frame_scene(full_frame):
 
 def test_full_frame_speed(full_frame):
     """Catches only a large slowdown: ~6 ms a frame on one core of the dev machine (the
-    target is 10 ms, CAPE's C++ 3 ms); 40 ms leaves room for slow or busy CI machines."""
+    target is 10 ms, CAPE's C++ 3 ms); 40 ms leaves room for slow CI machines. CPU time of
+    this process, not wall time, so that other jobs on a busy machine do not count."""
     points, valid, _, _ = full_frame
     extract_patches(points, valid)
     times = []
     for _ in range(5):
-        t0 = time.perf_counter()
+        t0 = time.process_time()
         extract_patches(points, valid)
-        times.append(time.perf_counter() - t0)
+        times.append(time.process_time() - t0)
     assert np.median(times) < 0.040, f"median {np.median(times) * 1e3:.1f} ms per 640x480 frame"
 
 

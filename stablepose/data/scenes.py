@@ -32,7 +32,13 @@ import trimesh
 from stablepose.camera import Camera
 from stablepose.data.render import Renderer, RenderResult, SensorModel
 from stablepose.data.shapes import Part
-from stablepose.geometry import invert, make_transform, random_rotation, rotation_about_axis
+from stablepose.geometry import (
+    invert,
+    make_transform,
+    perpendicular_basis,
+    random_rotation,
+    rotation_about_axis,
+)
 
 __all__ = ["SceneInstance", "Scene", "make_scene", "look_at", "resting_faces"]
 
@@ -154,7 +160,7 @@ def _rotation_between(a, b) -> np.ndarray:
     if sin < 1e-12:
         if cos > 0:
             return np.eye(3)
-        axis = np.cross(a, [1.0, 0.0, 0.0] if abs(a[0]) < 0.9 else [0.0, 1.0, 0.0])
+        axis = perpendicular_basis(a)[0]
     return rotation_about_axis(axis, math.atan2(sin, cos))
 
 

@@ -48,6 +48,7 @@ from scipy import ndimage
 from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import connected_components
 
+from stablepose.geometry import perpendicular_basis
 from stablepose.patches.types import Patch, cylinder_distance, cylinder_normals, plane_distance
 
 __all__ = ["PatchParams", "extract_patches", "auto_cell_size", "depth_sigma", "CellStats",
@@ -344,20 +345,13 @@ def _canonical(direction: np.ndarray) -> np.ndarray:
     return direction if direction[np.argmax(np.abs(direction))] >= 0 else -direction
 
 
-def _orthonormal_basis(d: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    helper = np.array([1.0, 0, 0]) if abs(d[0]) < 0.9 else np.array([0, 1.0, 0])
-    e1 = np.cross(d, helper)
-    e1 /= np.linalg.norm(e1)
-    return e1, np.cross(d, e1)
-
-
 def _fit_cylinder_cells(cells: _Cells, idx: np.ndarray, params: PatchParams,
                         rng: np.random.Generator):
     """CAPE's cell-level cylinder fit. Returns (model dict, inlier cell ids, mse) or None."""
     w = cells.count[idx]
     nrm, cen = cells.normal[idx], cells.mean[idx]
     axis = np.linalg.eigh((nrm * w[:, None]).T @ nrm)[1][:, 0]
-    e1, e2 = _orthonormal_basis(axis)
+    e1, e2 = perpendicular_basis(axis)
     uv = np.stack([cen @ e1, cen @ e2], axis=1)
     tri = np.stack([rng.choice(len(idx), 3, replace=False) for _ in range(params.cylinder_iters)])
     centre, radius = _circle_through(uv[tri])
@@ -542,7 +536,7 @@ def _refit(kind: str, model: dict, pts: np.ndarray, max_points: int):
         model = dict(normal=n, offset=float(n @ m))
         return model, np.broadcast_to(n, pts.shape), float(np.sqrt(vals[0]))
     a, axis = model["axis_point"], model["axis_dir"]
-    e1, e2 = _orthonormal_basis(axis)
+    e1, e2 = perpendicular_basis(axis)
     uv = np.stack([(sub - a) @ e1, (sub - a) @ e2], axis=1)
     centre, r = _fit_circle(uv, np.ones(len(sub)))
     h = float(np.mean((sub - a) @ axis))

@@ -26,6 +26,7 @@ from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import connected_components
 from scipy.spatial import cKDTree
 
+from stablepose.geometry import perpendicular_basis
 from stablepose.patches.types import Patch, cylinder_distance, cylinder_normals, plane_distance
 
 __all__ = ["RansacParams", "extract_patches_unorganized"]
@@ -162,10 +163,7 @@ def _refit(kind: str, model: dict, p: np.ndarray) -> dict:
         n = -n if n @ m > 0 else n
         return dict(normal=n, offset=float(n @ m))
     a, d = model["axis_point"], model["axis_dir"]
-    helper = np.array([1.0, 0, 0]) if abs(d[0]) < 0.9 else np.array([0, 1.0, 0])
-    e1 = np.cross(d, helper)
-    e1 /= np.linalg.norm(e1)
-    e2 = np.cross(d, e1)
+    e1, e2 = perpendicular_basis(d)
     uv = np.stack([(p - a) @ e1, (p - a) @ e2], axis=1)
     A = np.concatenate([2.0 * uv, np.ones((len(uv), 1))], axis=1)
     sol = np.linalg.lstsq(A, np.sum(uv**2, axis=1), rcond=None)[0]
