@@ -203,8 +203,9 @@ def per_dof_parallel_figure(errors: dict, dof_names=("tx", "ty", "tz", "rx", "ry
     x = np.arange(6)
     for k, (label, E) in enumerate(zip(errors, finite, strict=True)):
         colour = f"C{k % 10}"
+        faint = min(0.15, 15.0 / max(len(E), 1))     # hundreds of targets stay see-through
         for row in E:
-            ax.plot(x, np.minimum(row / scale, 1.05), color=colour, alpha=0.15, linewidth=0.8)
+            ax.plot(x, np.minimum(row / scale, 1.05), color=colour, alpha=faint, linewidth=0.8)
         if len(E):
             ax.plot(x, E.mean(axis=0) / scale, color=colour, linewidth=3,
                     label=f"{label} (n={len(E)})", marker="o")
