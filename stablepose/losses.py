@@ -10,8 +10,9 @@ change the minimiser); the totals then *sum* the items with weight 1, as Eqs. (4
 * :func:`point_to_point` - Eq. (1), the dense group loss (and the benefit of Eq. (7)).
 * :func:`point_to_plane` - Eq. (2), planar patches.
 * :func:`point_to_axis` - Eq. (3), cylindrical patches.
-* :func:`assign_hypotheses`, :func:`assigned_sum`, :func:`best_of` - discrete symmetry:
-  "back-propagate with all" (Eqs. (6)-(8)) and the "with the best" baseline.
+* :func:`assign_hypotheses`, :func:`assigned_sum`, :func:`best_match`, :func:`best_of` -
+  discrete symmetry: "back-propagate with all" (Eqs. (6)-(8)) and the "with the best" baseline.
+  :func:`stablepose_loss` matches on detached costs and differentiates the matched pairs only.
 * :func:`axis_rotation_loss` - Eq. (9), continuous symmetry.
 * :func:`stablepose_loss` - Eqs. (4), (8), (10) over a batch, with the fallbacks.
 """
