@@ -355,15 +355,16 @@ class _Evaluator:
                 renderer=Renderer([self.dataset.model(obj_id)]))
         return self._cache[obj_id]
 
-    def icp_cloud(self, obj_id: int) -> tuple[np.ndarray, np.ndarray]:
-        """Model points and normals for ICP: the classical peers' cloud (same count, seed)."""
+    def peer_cloud(self, obj_id: int) -> tuple[np.ndarray, np.ndarray]:
+        """The model points and normals the classical peers are built from, and the ICP row
+        refines against: :data:`CLASSICAL_POINTS` surface points, this evaluator's seed."""
         obj = self.object(obj_id)
-        if "icp_cloud" not in obj:
+        if "peer_cloud" not in obj:
             from stablepose.baselines import model_cloud
 
-            obj["icp_cloud"] = model_cloud(self.dataset.model(obj_id), CLASSICAL_POINTS,
-                                           seed=self.seed)
-        return obj["icp_cloud"]
+            obj["peer_cloud"] = model_cloud(self.dataset.model(obj_id), CLASSICAL_POINTS,
+                                            seed=self.seed)
+        return obj["peer_cloud"]
 
     def row(self, method: str, target: Target, frame, T_est, status: str, route: str,
             seconds: float) -> dict:
@@ -455,7 +456,7 @@ def evaluate_run(run_dir, dataset: BopDataset, targets: Sequence[Target] | None 
                          object_info=evaluator.object(t.obj_id)["info"]) for t in group]
         if icp:
             for req, t in zip(requests, group, strict=True):
-                req["model_points"], req["model_normals"] = evaluator.icp_cloud(t.obj_id)
+                req["model_points"], req["model_normals"] = evaluator.peer_cloud(t.obj_id)
         for t, est in zip(group, estimator.estimate_batch(requests, icp=icp), strict=True):
             rows.append(evaluator.row(method, t, frame, est.T_m2c if est.ok else None,
                                       est.status, est.route, est.seconds))
@@ -464,17 +465,16 @@ def evaluate_run(run_dir, dataset: BopDataset, targets: Sequence[Target] | None 
     return rows
 
 
-def _classical_factory(dataset: BopDataset, method: str, seed: int):
-    from stablepose.baselines import model_cloud
-
+def _classical_factory(evaluator: _Evaluator, method: str):
     if method == "ppf":
         from stablepose.baselines.ppf import PPFEstimator as Estimator
     else:
         from stablepose.baselines.fpfh import FPFHEstimator as Estimator
 
     def build(obj_id: int):
-        points, normals = model_cloud(dataset.model(obj_id), CLASSICAL_POINTS, seed=seed)
-        return Estimator(points, normals, diameter=dataset.models_info[obj_id]["diameter"])
+        points, normals = evaluator.peer_cloud(obj_id)
+        return Estimator(points, normals,
+                         diameter=evaluator.dataset.models_info[obj_id]["diameter"])
 
     return build
 
@@ -496,9 +496,9 @@ def evaluate_classical(dataset: BopDataset, method: str, targets: Sequence[Targe
     from stablepose.baselines import EstimatorCache
     from stablepose.data.samples import crop_object
 
-    cache = EstimatorCache(_classical_factory(dataset, method, seed))
-    targets = test_targets(dataset) if targets is None else list(targets)
     evaluator = _Evaluator(dataset, seed)
+    cache = EstimatorCache(_classical_factory(evaluator, method))
+    targets = test_targets(dataset) if targets is None else list(targets)
     rows = []
     with tqdm(total=len(targets), desc=f"evaluate {method}", unit="object",
               disable=not progress, leave=False) as bar:
