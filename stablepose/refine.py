@@ -10,8 +10,11 @@ Three details matter for a partial view of a complete model:
 
 - **Coarse to fine.** ICP's correspondence distance decides its basin: a wide one pulls from
   far away but averages over wrong neighbours, a narrow one is precise but only once close.
-  The default runs three stages at 0.1, 0.05 and 0.025 x the object diameter (1 cm, 5 mm,
-  2.5 mm for a 10 cm part), each starting from the last. The coarse stages minimise
+  The default runs four stages at 0.3, 0.15, 0.05 and 0.025 x the object diameter (3 cm,
+  1.5 cm, 5 mm, 2.5 mm for a 10 cm part), each starting from the last. The widest stage sets
+  the basin. Chosen on the 406 validation crops of the `cpu` StablePose run (initial ADI recall
+  0.685): after ICP 0.847 with stages (0.1, 0.05, 0.025), 0.911 with a 0.2 stage in front, 0.946
+  with these four, and 0.938 with a 0.4 stage added in front of them. The coarse stages minimise
   point-to-point distances (a closed-form step that is always well posed); the last one uses
   ``method``, point-to-plane by default, which reached 0.02-0.06 deg and 0.02 mm on clean
   crops (hex nut, L bracket) where point-to-point stopped at 0.3-1.8 deg and 0.1-0.5 mm.
@@ -58,7 +61,7 @@ __all__ = ["ICP_STAGES", "CULL_EVERY", "METHODS", "check_cloud", "cloud_diameter
            "open3d_quiet_serial", "evaluate_fit", "refine_icp"]
 
 #: Correspondence distances of the coarse-to-fine stages, as fractions of the diameter.
-ICP_STAGES = (0.1, 0.05, 0.025)
+ICP_STAGES = (0.3, 0.15, 0.05, 0.025)
 
 #: With model normals, the camera-facing model points are re-selected every this many steps.
 CULL_EVERY = 5
