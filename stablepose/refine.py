@@ -25,6 +25,14 @@ Three details matter for a partial view of a complete model:
   jumped off a tube in 10 of 10 trials (flanged cylinder 5/10, D-shaft 4/10). So a
   point-to-plane round that moves any model point farther than the correspondence
   distance is redone point-to-point (0 of 10 failed on each of those parts).
+- **A thinned scene for the coarse stages.** Open3D builds a k-d tree of the scene at every
+  ``registration_icp`` call (six a stage with culling), which on a full-resolution crop (median
+  8 700 points on the `cpu` run's 406 validation crops) costs more than the matching. The coarse
+  stages therefore register onto at most ``MAX_SCENE_POINTS`` scene points (an even stride
+  through the crop's pixels); the last stage and the fitness use every point, which keeps the
+  precision (thinning every stage moved a clean crop's true pose by 0.18 deg). On those crops,
+  same machine and load: 89 ms an object unthinned, 49 ms thinned; ADI recall after ICP 0.946
+  and 0.943.
 - **Back-face culling.** The camera sees one side of the object. Model points whose normals
   face away from the camera at the current pose cannot have a partner in the scene, yet on a
   thin part (an 8 mm plate) they lie within the correspondence distance of the front face
@@ -57,11 +65,14 @@ from scipy.spatial.distance import pdist
 from stablepose.checks import positive
 from stablepose.geometry import apply, check_pose, rotate
 
-__all__ = ["ICP_STAGES", "CULL_EVERY", "METHODS", "check_cloud", "cloud_diameter",
-           "open3d_quiet_serial", "evaluate_fit", "refine_icp"]
+__all__ = ["ICP_STAGES", "MAX_SCENE_POINTS", "CULL_EVERY", "METHODS", "check_cloud",
+           "cloud_diameter", "open3d_quiet_serial", "evaluate_fit", "refine_icp"]
 
 #: Correspondence distances of the coarse-to-fine stages, as fractions of the diameter.
 ICP_STAGES = (0.3, 0.15, 0.05, 0.025)
+
+#: The coarse ICP stages register onto at most this many scene points (see the docstring).
+MAX_SCENE_POINTS = 4000
 
 #: With model normals, the camera-facing model points are re-selected every this many steps.
 CULL_EVERY = 5
@@ -203,7 +214,8 @@ def refine_icp(T_init, scene_points, scene_normals, model_points, model_normals=
 
     Args:
         T_init: (4, 4) starting pose ``T_m2c`` (model to camera), metres.
-        scene_points: (N, 3) float, metres, camera frame: the object's observed points.
+        scene_points: (N, 3) float, metres, camera frame: the object's observed points
+            (the coarse stages use ``MAX_SCENE_POINTS`` of them at most).
         scene_normals: (N, 3) scene normals (any orientation for point-to-plane), or None
             for ``method="point_to_point"``.
         model_points: (M, 3) float, metres, model frame.
@@ -249,10 +261,13 @@ def refine_icp(T_init, scene_points, scene_normals, model_points, model_normals=
     rounds = -(-int(iterations) // per_round)
     criteria = _REG.ICPConvergenceCriteria(relative_fitness=1e-6, relative_rmse=1e-6,
                                            max_iteration=per_round)
-    target = _cloud(scene, scene_n)
+    keep = np.linspace(0, len(scene) - 1, min(len(scene), MAX_SCENE_POINTS)).round().astype(int)
+    thinned = _cloud(scene[keep], None if scene_n is None else scene_n[keep])
+    full = _cloud(scene, scene_n)
     with open3d_quiet_serial():
         for k, dist in enumerate(distances):
-            estimation = final if k == len(distances) - 1 else point_to_point
+            last = k == len(distances) - 1
+            estimation, target = (final, full) if last else (point_to_point, thinned)
             for _ in range(rounds):
                 points = _facing(T, model, model_n)
                 source = _cloud(points)

@@ -103,6 +103,18 @@ def test_sliding_directions_do_not_blow_up():
         assert fitness > 0.3  # plain Open3D point-to-plane ends at 0 here
 
 
+def test_thinned_scene_converges_like_the_full_one(bracket, monkeypatch):
+    """A scene above MAX_SCENE_POINTS is registered on an even stride of it: same pose."""
+    part, points, normals, T, scene_points, scene_normals = bracket
+    T0 = compose(T, _perturbation(np.random.default_rng(6)))
+    full, _, _ = refine.refine_icp(T0, scene_points, scene_normals, points, normals)
+    monkeypatch.setattr(refine, "MAX_SCENE_POINTS", len(scene_points) // 4)
+    thinned, fitness, _ = refine.refine_icp(T0, scene_points, scene_normals, points, normals)
+    assert re(thinned, T) < 0.5 and te(thinned, T) < 0.001
+    assert re(thinned, full) < 0.2 and te(thinned, full) < 0.0005
+    assert fitness > 0.7  # as at the truth (test_stays_at_the_truth): self-occlusion
+
+
 def test_point_to_point_and_single_stage(bracket):
     part, points, normals, T, scene_points, scene_normals = bracket
     T0 = compose(T, _perturbation(np.random.default_rng(5), 2.0, 0.002))
