@@ -93,8 +93,8 @@ def _add_train(sub) -> None:
     p.add_argument("--data", required=True, help="BOP dataset root (e.g. from 'generate')")
     p.add_argument("--out", required=True, help="run folder")
     p.add_argument("--profile", choices=["tiny", "cpu", "paper"], default="tiny",
-                   help="network size and training defaults: tiny (seconds), cpu (under an "
-                        "hour on the small preset), paper (the published sizes)")
+                   help="network size and training defaults: tiny (seconds), cpu (20 epochs on "
+                        "the small preset, about 2 h on 2 shared cores), paper (published sizes)")
     p.add_argument("--epochs", type=int, default=None, help="epochs (default: the profile's)")
     p.add_argument("--batch-size", type=int, default=None,
                    help="objects per step over all processes (default: the profile's)")
