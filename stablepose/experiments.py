@@ -12,6 +12,7 @@ figures. Output folder::
     OUT/targets/NAME.csv    per-target errors of each method (also the evaluation cache)
     OUT/targets/NAME.patches.csv  per-patch errors of single patches' poses (``stablepose``)
     OUT/targets/stablepose_icp.csv  the ``stablepose`` run refined by ICP (the kit's row)
+    OUT/targets/NAME.settings.json  the ICP settings the ICP and classical rows were made with
     OUT/main_table.csv      method, ADI / VSD recall (SiSo), seconds per object, paper's
     OUT/ablation_table.csv  the same for the ablations
     OUT/recall_curves.csv   recall against the ADI threshold (x diameter) and the VSD threshold
@@ -580,8 +581,24 @@ def _csv_bytes(rows: Sequence[dict], fields: Sequence[str]) -> bytes:
     return buf.getvalue().encode()
 
 
+def _icp_settings() -> dict:
+    """What rows refined by the shared ICP depend on besides their run: its settings and the
+    peers' model cloud. Cached ICP and classical rows made with other values are evaluated
+    again (a change inside the estimators' code is not detected: delete ``targets/`` then)."""
+    from stablepose import refine
+
+    return dict(icp_stages=list(refine.ICP_STAGES), max_scene_points=refine.MAX_SCENE_POINTS,
+                cull_every=refine.CULL_EVERY, classical_points=CLASSICAL_POINTS)
+
+
+def _settings_path(csv_path: Path) -> Path:
+    return csv_path.with_suffix(".settings.json")
+
+
 def _write_target_rows(path: Path, rows: Sequence[dict],
-                       fields: Sequence[str] = ROW_FIELDS) -> None:
+                       fields: Sequence[str] = ROW_FIELDS, settings: dict | None = None) -> None:
+    """Write rows as CSV; with ``settings``, then a ``NAME.settings.json`` beside it (after the
+    CSV, so that an interrupted write leaves no settings that vouch for an old CSV)."""
     def cell(k, v):
         if k == "pose":
             return "" if v is None else " ".join(repr(float(x)) for x in np.ravel(v))
@@ -589,6 +606,8 @@ def _write_target_rows(path: Path, rows: Sequence[dict],
 
     atomic_write_bytes(path, _csv_bytes([{k: cell(k, r[k]) for k in fields} for r in rows],
                                         fields))
+    if settings is not None:
+        atomic_write_bytes(_settings_path(path), json.dumps(settings, sort_keys=True).encode())
 
 
 def _read_target_rows(path: Path, fields: Sequence[str] = ROW_FIELDS) -> list[dict]:
@@ -641,11 +660,19 @@ def _train_variant(variant: Variant, run: Path, data: Path, config, progress: bo
 
 
 def _cached_rows(csv_path: Path, newer_than: Path | None,
-                 fields: Sequence[str] = ROW_FIELDS) -> list[dict] | None:
+                 fields: Sequence[str] = ROW_FIELDS, settings: dict | None = None
+                 ) -> list[dict] | None:
+    """Rows cached by :func:`_write_target_rows`, or None when missing, older than
+    ``newer_than``, or (with ``settings``) written with other settings."""
     if not csv_path.is_file():
         return None
     if newer_than is not None and newer_than.stat().st_mtime > csv_path.stat().st_mtime:
         return None
+    if settings is not None:
+        saved = _settings_path(csv_path)
+        if not saved.is_file() or json.loads(saved.read_text()) != json.loads(
+                json.dumps(settings)):
+            return None
     return _read_target_rows(csv_path, fields)
 
 
@@ -733,11 +760,11 @@ def reproduce(profile: str = "tiny", out_dir="reproduce", data=None, seed: int =
     if "stablepose" in names:
         tic = time.perf_counter()
         run, cache = out / "runs" / "stablepose", out / "targets" / f"{ICP_ROW}.csv"
-        rows[ICP_ROW] = _cached_rows(cache, run / "last.pt")
+        rows[ICP_ROW] = _cached_rows(cache, run / "last.pt", settings=_icp_settings())
         if rows[ICP_ROW] is None:
             rows[ICP_ROW] = evaluate_run(run, dataset, targets, ICP_ROW, seed, progress,
                                          icp=True)
-            _write_target_rows(cache, rows[ICP_ROW])
+            _write_target_rows(cache, rows[ICP_ROW], settings=_icp_settings())
         timings[f"evaluate {ICP_ROW}"] = time.perf_counter() - tic
     cap = CLASSICAL_MAX_TARGETS[profile] if max_classical_targets is None \
         else max_classical_targets
@@ -745,10 +772,10 @@ def reproduce(profile: str = "tiny", out_dir="reproduce", data=None, seed: int =
     for name in peers:
         tic = time.perf_counter()
         cache = out / "targets" / f"{name}.csv"
-        rows[name] = _cached_rows(cache, None)
+        rows[name] = _cached_rows(cache, None, settings=_icp_settings())
         if rows[name] is None or len(rows[name]) != len(classical_targets):
             rows[name] = evaluate_classical(dataset, name, classical_targets, seed, progress)
-            _write_target_rows(cache, rows[name])
+            _write_target_rows(cache, rows[name], settings=_icp_settings())
         timings[f"evaluate {name}"] = time.perf_counter() - tic
 
     summaries = {name: summarize(r) for name, r in rows.items()}

@@ -272,6 +272,27 @@ def test_old_cache_without_patch_rows_is_evaluated_again(reproduced, tmp_path):
     assert _read_csv(tmp_path / "per_dof_patches.csv") == _read_csv(out / "per_dof_patches.csv")
 
 
+def test_icp_rows_made_with_other_icp_settings_are_evaluated_again(reproduced, tmp_path,
+                                                                   monkeypatch):
+    import shutil
+
+    from stablepose import refine
+
+    out, _, _ = reproduced
+    shutil.copytree(out / "targets", tmp_path / "targets")
+    cached = experiments._cached_rows(tmp_path / "targets" / "ppf.csv", None,
+                                      settings=experiments._icp_settings())
+    assert cached is not None and len(cached) == 3
+    monkeypatch.setattr(refine, "ICP_STAGES", (0.1, 0.05, 0.025))
+    for name in ("ppf", experiments.ICP_ROW):
+        assert experiments._cached_rows(tmp_path / "targets" / f"{name}.csv", None,
+                                        settings=experiments._icp_settings()) is None
+    (tmp_path / "targets" / "ppf.settings.json").unlink()  # a cache from before the settings
+    monkeypatch.undo()
+    assert experiments._cached_rows(tmp_path / "targets" / "ppf.csv", None,
+                                    settings=experiments._icp_settings()) is None
+
+
 def test_resuming_a_complete_reproduce_trains_nothing(reproduced):
     out, first, second = reproduced
     assert second["trained"] == [] and second["cache_unchanged"]
