@@ -757,14 +757,15 @@ def reproduce(profile: str = "tiny", out_dir="reproduce", data=None, seed: int =
                 _write_target_rows(patch_cache, patch_rows[name], PATCH_FIELDS)
             _write_target_rows(cache, rows[name])
         timings[f"evaluate {name}"] = time.perf_counter() - tic
+    icp_settings = _icp_settings()
     if "stablepose" in names:
         tic = time.perf_counter()
         run, cache = out / "runs" / "stablepose", out / "targets" / f"{ICP_ROW}.csv"
-        rows[ICP_ROW] = _cached_rows(cache, run / "last.pt", settings=_icp_settings())
+        rows[ICP_ROW] = _cached_rows(cache, run / "last.pt", settings=icp_settings)
         if rows[ICP_ROW] is None:
             rows[ICP_ROW] = evaluate_run(run, dataset, targets, ICP_ROW, seed, progress,
                                          icp=True)
-            _write_target_rows(cache, rows[ICP_ROW], settings=_icp_settings())
+            _write_target_rows(cache, rows[ICP_ROW], settings=icp_settings)
         timings[f"evaluate {ICP_ROW}"] = time.perf_counter() - tic
     cap = CLASSICAL_MAX_TARGETS[profile] if max_classical_targets is None \
         else max_classical_targets
@@ -772,10 +773,10 @@ def reproduce(profile: str = "tiny", out_dir="reproduce", data=None, seed: int =
     for name in peers:
         tic = time.perf_counter()
         cache = out / "targets" / f"{name}.csv"
-        rows[name] = _cached_rows(cache, None, settings=_icp_settings())
+        rows[name] = _cached_rows(cache, None, settings=icp_settings)
         if rows[name] is None or len(rows[name]) != len(classical_targets):
             rows[name] = evaluate_classical(dataset, name, classical_targets, seed, progress)
-            _write_target_rows(cache, rows[name], settings=_icp_settings())
+            _write_target_rows(cache, rows[name], settings=icp_settings)
         timings[f"evaluate {name}"] = time.perf_counter() - tic
 
     summaries = {name: summarize(r) for name, r in rows.items()}

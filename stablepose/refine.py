@@ -261,9 +261,11 @@ def refine_icp(T_init, scene_points, scene_normals, model_points, model_normals=
     rounds = -(-int(iterations) // per_round)
     criteria = _REG.ICPConvergenceCriteria(relative_fitness=1e-6, relative_rmse=1e-6,
                                            max_iteration=per_round)
-    keep = np.linspace(0, len(scene) - 1, min(len(scene), MAX_SCENE_POINTS)).round().astype(int)
-    thinned = _cloud(scene[keep], None if scene_n is None else scene_n[keep])
     full = _cloud(scene, scene_n)
+    thinned = full
+    if len(scene) > MAX_SCENE_POINTS:
+        keep = np.linspace(0, len(scene) - 1, MAX_SCENE_POINTS).round().astype(int)
+        thinned = _cloud(scene[keep], None if scene_n is None else scene_n[keep])
     with open3d_quiet_serial():
         for k, dist in enumerate(distances):
             last = k == len(distances) - 1
