@@ -717,6 +717,11 @@ def reproduce(profile: str = "tiny", out_dir="reproduce", data=None, seed: int =
     peers = list(CLASSICAL) if classical is None else list(classical)
     if any(p not in CLASSICAL for p in peers):
         raise ValueError(f"classical: expected names from {list(CLASSICAL)}, found {peers}")
+    import torch
+
+    # One torch thread, for the process (as stablepose.train sets it): the learned methods'
+    # times then compare with the classical peers' serial Open3D calls on equal terms.
+    torch.set_num_threads(1)
     start = time.perf_counter()
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
@@ -988,7 +993,7 @@ def _report(profile, data, seed, command, tables, summaries, figures, config, n_
         "",
         f"Command: `{command}`  ",
         f"Seed: {seed}; kit {__version__}; Python {platform.python_version()}, torch "
-        f"{torch.__version__}, {platform.machine()}; torch threads 1.  ",
+        f"{torch.__version__}, {platform.machine()}; torch threads {torch.get_num_threads()}.  ",
         f"Wall time of this call: {seconds:.1f} s (variants trained in it: "
         f"{', '.join(trained) or 'none, all runs were complete'}).",
         "",

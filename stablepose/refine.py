@@ -26,8 +26,8 @@ Three details matter for a partial view of a complete model:
   point-to-plane round that moves any model point farther than the correspondence
   distance is redone point-to-point (0 of 10 failed on each of those parts).
 - **A thinned scene for the coarse stages.** Open3D builds a k-d tree of the scene at every
-  ``registration_icp`` call (six a stage with culling), which on a full-resolution crop (median
-  8 700 points on the `cpu` run's 406 validation crops) costs more than the matching. The coarse
+  ``registration_icp`` call (six a stage with culling), and a full-resolution crop has many
+  points (median 8 700 on the `cpu` run's 406 validation crops) against 500 model points. The coarse
   stages therefore register onto at most ``MAX_SCENE_POINTS`` scene points (an even stride
   through the crop's pixels); the last stage and the fitness use every point, which keeps the
   precision (thinning every stage moved a clean crop's true pose by 0.18 deg). On those crops,

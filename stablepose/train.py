@@ -147,7 +147,7 @@ PROFILE_DEFAULTS: dict[str, dict] = {
     "tiny": dict(profile="tiny", epochs=12, warmup_epochs=1, batch_size=4, lr=1e-3,
                  lr_step_epochs=2, max_groups=8, max_patches=8, val_fraction=0.2),
     # cpu: the small preset (3 653 training crops) on a CPU. Measured with one thread per run
-    # and three runs sharing 2 cores: warm-up epochs 3-6.5 min, full epochs 4-8 min, 20 epochs
+    # and three runs sharing 2 cores: warm-up epochs 3-6.5 min, full epochs 4-10 min, 20 epochs
     # about 2 h a StablePose run (reproduce --profile cpu trains the variants one by one).
     # 20, not 12: from epoch 12 to 20 StablePose's ADI recall rose from 0.666 to 0.729.
     "cpu": dict(profile="cpu", epochs=20, warmup_epochs=2, batch_size=16, lr=5e-4,
