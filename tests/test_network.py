@@ -22,6 +22,7 @@ from stablepose.model import (
     StablePoseNet,
     get_profile,
 )
+from stablepose.model.relation import RelationNetwork
 
 EXTENT = np.array([0.04, 0.03, 0.02])      # box half extents, metres
 RADIUS, HALF_H = 0.03, 0.04                # cylinder along model z
@@ -316,3 +317,22 @@ def test_axis_loss_ignores_the_axis_sign_only_for_flip_symmetric_objects(data):
     assert with_flip.item() < 1e-5
     with pytest.raises(ValueError, match="axis_flip"):
         replace(targets, axis_flip=torch.ones(B + 1, dtype=bool)).check(batch)
+
+
+@pytest.mark.parametrize("channels", [(4,), (7, 4)])
+def test_relation_network_matches_the_pairwise_definition(channels):
+    """The context is the max over valid ordered pairs i != j of MLP([f_i, f_j]), computed here
+    pair by pair; objects with < 2 patches get zeros."""
+    torch.manual_seed(0)
+    relation = RelationNetwork(5, channels)
+    features = torch.randn(3, 4, 5)
+    mask = torch.tensor([[True, True, True, False], [True, False, False, False],
+                         [True, True, True, True]])
+    context, has_pairs = relation(features, mask)
+    assert has_pairs.tolist() == [True, False, True]
+    for b in range(3):
+        real = mask[b].nonzero()[:, 0].tolist()
+        pairs = [torch.cat([features[b, i], features[b, j]]) for i in real for j in real if i != j]
+        expected = (torch.stack([relation.mlp(x) for x in pairs]).amax(dim=0) if pairs
+                    else torch.zeros(4))
+        torch.testing.assert_close(context[b], expected)

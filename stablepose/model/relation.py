@@ -52,11 +52,15 @@ class RelationNetwork(nn.Module):
         B, P, D = features.shape
         if mask.shape != (B, P):
             raise ValueError(f"mask: expected shape {(B, P)}, found {tuple(mask.shape)}")
-        pairs = torch.cat([features[:, :, None].expand(B, P, P, D),
-                           features[:, None, :].expand(B, P, P, D)], dim=-1)   # (B, P, P, 2D)
         off_diagonal = ~torch.eye(P, dtype=torch.bool, device=features.device)
         valid = mask[:, :, None] & mask[:, None, :] & off_diagonal            # (B, P, P)
-        h = self.mlp(pairs[valid])                                            # (n_pairs, C)
+        # The first layer on [f_i, f_j] is W_i f_i + W_j f_j + b: project each patch once
+        # (P rows) instead of each pair (P^2 rows of 2D); it was most of the inference time.
+        first = self.mlp[0]
+        left = features @ first.weight[:, :D].T                               # (B, P, c)
+        right = features @ first.weight[:, D:].T
+        pairs = left[:, :, None] + right[:, None, :] + first.bias             # (B, P, P, c)
+        h = self.mlp[1:](pairs[valid])                                        # (n_pairs, C)
         pooled = torch.full((B * P * P, self.out_channels), float("-inf"),
                             dtype=h.dtype, device=h.device)
         pooled = pooled.index_copy(0, valid.reshape(-1).nonzero().squeeze(1), h)
