@@ -336,7 +336,7 @@ def train(data_dir, out_dir, config: TrainConfig | None = None, resume: bool = F
             diff = {k: (saved.get(k), mine.get(k)) for k in mine if saved.get(k) != mine[k]}
             raise ValueError(f"config: the run in {out} was made with other settings "
                              f"(saved, given): {diff}")
-        net.load_state_dict(ckpt["model"])
+        _load_weights(net, ckpt["model"], last_path)
         optimizer.load_state_dict(ckpt["optimizer"])
         scheduler.load_state_dict(ckpt["scheduler"])
         torch.set_rng_state(ckpt["rng_torch"])
@@ -430,8 +430,22 @@ def load_run(path, map_location="cpu") -> tuple[StablePoseNet, TrainConfig]:
     known = {f.name for f in fields(TrainConfig)}
     config = TrainConfig(**{k: v for k, v in ckpt["config"].items() if k in known})
     net = _build_model(config)
-    net.load_state_dict(ckpt["model"])
+    _load_weights(net, ckpt["model"], path)
     return net.eval(), config
+
+
+def _load_weights(net: StablePoseNet, state: dict, path: Path) -> None:
+    """``net.load_state_dict(state)``, or a ValueError naming the checkpoint when its
+    weights do not fit the network its configuration builds (a file made by another layout
+    of the network)."""
+    try:
+        net.load_state_dict(state)
+    except RuntimeError as error:
+        mismatches = "; ".join(line.strip() for line in str(error).splitlines()[1:])
+        raise ValueError(f"{path}: its weights do not fit the network this version of "
+                         f"stablepose builds from its configuration (made by another layout "
+                         f"of StablePoseNet); train a new run (another --out folder) with "
+                         f"this version. {mismatches}") from None
 
 
 def load_model(path, map_location="cpu") -> StablePoseNet:

@@ -68,6 +68,16 @@ def test_checkpoints_load_with_weights_only(baseline, data_dir):
     torch.testing.assert_close(a.group_t, b.group_t)
 
 
+def test_checkpoint_of_another_network_layout_is_refused_clearly(baseline, tmp_path):
+    run, _ = baseline
+    ckpt = torch.load(run / "best.pt", weights_only=True)
+    weight = ckpt["model"]["context_pose.mlp.0.weight"]
+    ckpt["model"]["context_pose.mlp.0.weight"] = weight[:, : weight.shape[1] // 2].clone()
+    torch.save(ckpt, tmp_path / "old.pt")
+    with pytest.raises(ValueError, match="do not fit the network.*context_pose"):
+        load_model(tmp_path / "old.pt")
+
+
 def test_killed_run_resumes_to_the_same_losses(baseline, data_dir, tmp_path, monkeypatch):
     run = tmp_path / "killed"
     config = default_config("tiny")
