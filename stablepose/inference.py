@@ -160,7 +160,8 @@ class PoseEstimate:
         route: which prediction gave the pose (:data:`ROUTE_NAMES`), "" when none.
         group_poses: (G, 4, 4) the per-group poses that were averaged (G = 0 on a fallback).
         group_weights: (G,) their weights (stability scores).
-        n_patches: patches extracted from the crop.
+        n_patches: patches extracted from the crop (0 for the PointNet++ baseline, which
+            extracts none).
         refined: whether ICP refined the pose.
         timings: seconds per stage: "crop", "patches", "groups", "network", "average", "icp".
         patch_poses: (P, 4, 4) the patch head's pose of each patch the network saw
@@ -250,7 +251,10 @@ class StablePoseEstimator:
                 results.append(PoseEstimate(None, status, timings=timings))
                 continue
             start = time.perf_counter()
-            patches = extract_patches(sample.points, sample.valid)
+            # The PointNet++ baseline reads the object cloud alone: it gets no patches (and so
+            # no groups), and its time is that of the object cloud's path only.
+            patches = ([] if self.config.method == "pointnet2"
+                       else extract_patches(sample.points, sample.valid))
             timings["patches"] = time.perf_counter() - start
             start = time.perf_counter()
             record = record_from_sample(sample, settings, patches=patches)
@@ -317,12 +321,10 @@ class StablePoseEstimator:
         from stablepose.model.network import (
             ROUTE_CONTEXT,
             ROUTE_GROUP,
-            ROUTE_OBJECT,
             SYM_CONTINUOUS,
         )
 
-        # The PointNet++ baseline has only the whole-object head.
-        route = ROUTE_OBJECT if self.config.method == "pointnet2" else int(out.route[b])
+        route = int(out.route[b])     # the PointNet++ baseline has no patches: ROUTE_OBJECT
         continuous = prepared.sym_class == SYM_CONTINUOUS
         centre = batch.object_points[b].double().mean(dim=0).numpy()
 
@@ -362,7 +364,7 @@ class StablePoseEstimator:
         """The ``patch_*`` fields of :class:`PoseEstimate` for batch row ``b``."""
         from stablepose.losses import PATCH_CYLINDER
 
-        P = 0 if self.config.method == "pointnet2" else prepared.n_patches
+        P = prepared.n_patches
         if P == 0:
             return {}
         quat = out.patch_quat[b, :P, 0].double().numpy()

@@ -159,3 +159,4 @@ def test_pointnet2_baseline_always_takes_the_object_route(tiny_dataset, test_fra
     results = inference.StablePoseEstimator(run).estimate_batch(_requests(ds, frames))
     assert {r.route for r in results} == {"object fallback"}
     assert all(r.patch_poses.shape == (0, 4, 4) and len(r.patch_kinds) == 0 for r in results)
+    assert all(r.n_patches == 0 and len(r.group_poses) == 0 for r in results)   # object cloud only
