@@ -418,7 +418,10 @@ def load_run(path, map_location="cpu") -> tuple[StablePoseNet, TrainConfig]:
     """The trained network and its configuration, from a run folder or a checkpoint file.
 
     A run folder gives ``best.pt``, else ``last.pt``. The network is in eval mode, built as
-    its configuration says (profile, group size, ablations).
+    its configuration says (profile, group size, ablations). Subnormal weights (below
+    ~1.2e-38, left by weight decay on outputs that get no gradient, e.g. unused hypothesis
+    slots) are set to zero: they change no prediction measurably, but CPU arithmetic on them
+    is slow (a trained ``cpu`` run's network pass took 2.8x as long with them).
     """
     path = Path(path)
     if path.is_dir():
@@ -431,6 +434,10 @@ def load_run(path, map_location="cpu") -> tuple[StablePoseNet, TrainConfig]:
     config = TrainConfig(**{k: v for k, v in ckpt["config"].items() if k in known})
     net = _build_model(config)
     _load_weights(net, ckpt["model"], path)
+    with torch.no_grad():
+        for tensor in net.state_dict().values():
+            if tensor.is_floating_point():
+                tensor[tensor.abs() < torch.finfo(tensor.dtype).tiny] = 0.0
     return net.eval(), config
 
 

@@ -68,6 +68,26 @@ def test_checkpoints_load_with_weights_only(baseline, data_dir):
     torch.testing.assert_close(a.group_t, b.group_t)
 
 
+def test_subnormal_weights_are_zero_after_loading(baseline, data_dir, tmp_path):
+    """Weight decay leaves weights below float32's smallest normal number on outputs without
+    gradient; they are slow on a CPU and change nothing, so load_run zeroes them."""
+    run, _ = baseline
+    ckpt = torch.load(run / "best.pt", weights_only=True)
+    ckpt["model"]["object_pose.mlp.4.weight"][:, :5] = 0.0
+    torch.save(ckpt, tmp_path / "zero.pt")
+    ckpt["model"]["object_pose.mlp.4.weight"][:, :5] = 1e-40          # subnormal in float32
+    torch.save(ckpt, tmp_path / "subnormal.pt")
+    net = load_model(tmp_path / "subnormal.pt")
+    tiny = torch.finfo(torch.float32).tiny
+    assert all(not ((v != 0) & (v.abs() < tiny)).any() for v in net.state_dict().values()
+               if v.is_floating_point())
+    ds = PreparedDataset(next((data_dir / "prepared" / "train_synt").iterdir()), "tiny")
+    batch, _ = collate([ds[i] for i in range(4)])
+    with torch.no_grad():
+        torch.testing.assert_close(net(batch).object_t,
+                                   load_model(tmp_path / "zero.pt")(batch).object_t, rtol=0, atol=0)
+
+
 def test_checkpoint_of_another_network_layout_is_refused_clearly(baseline, tmp_path):
     run, _ = baseline
     ckpt = torch.load(run / "best.pt", weights_only=True)
