@@ -278,6 +278,10 @@ def train(data_dir, out_dir, config: TrainConfig | None = None, resume: bool = F
     else:
         device = torch.device("cpu")
         torch.set_num_threads(config.num_threads)
+        # Flush subnormal numbers to zero: weight decay drives weights without gradient
+        # (unused hypothesis slots and heads) below float32's smallest normal number, and
+        # CPU arithmetic on them is slow (a cpu-profile step at epoch 14: 1.8 -> 1.3 s).
+        torch.set_flush_denormal(True)
     out = Path(out_dir)
     last_path = out / "last.pt"
     if not resume and last_path.exists():
