@@ -1207,8 +1207,14 @@ def check_head_input_sizes(answer: Callable) -> None:
                 "patch": [(F + C, "A patch feature is [object feature, patch feature], 2F; "
                                   "with the context: 2F + C."),
                           (2 * F, "The patch head also gets the context feature: 2F + C.")],
-                "context": [(profile.relation_mlp[0], "That is the relation MLP's first width; "
-                                                      "the context size is its *last* width.")],
+                "context": [(C, "The context heads see [object feature, context]: F + C."),
+                            (F + profile.relation_mlp[0], "That is the relation MLP's first "
+                                                          "width; the context size C is its "
+                                                          "*last* width."),
+                            (profile.relation_mlp[0], "That is the relation MLP's first width; "
+                                                      "the context size C is its *last* width, "
+                                                      "and the object feature comes too: "
+                                                      "F + C.")],
                 "object": [(profile.global_mlp[0], "That is the group-all MLP's first width; F "
                                                    "is its *last* width."),
                            (2 * F, "The object head sees the object feature alone: F.")],
@@ -1224,8 +1230,8 @@ def check_head_input_sizes(answer: Callable) -> None:
                         "and StablePoseNet.__init__: F = profile.feature_dim, "
                         "C = profile.context_dim.")
             _fail(f"For {where}, your {key!r} is {value:g}; expected {expected[key]}.", hint)
-    _say("Correct: group 6F + C, patch 2F + C, context C, object F, and 7 (M + 1) outputs per "
-         "pose head.")
+    _say("Correct: group 6F + C, patch 2F + C, context F + C, object F, and 7 (M + 1) outputs "
+         "per pose head.")
 
 
 # ----------------------------------------------------------------------------- 04 losses

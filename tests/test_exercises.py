@@ -124,7 +124,7 @@ def ball_query(points, centroids, radius, k):
 
 def head_input_sizes(profile):
     F, C = profile.feature_dim, profile.context_dim
-    return {"group": 6 * F + C, "patch": 2 * F + C, "context": C, "object": F,
+    return {"group": 6 * F + C, "patch": 2 * F + C, "context": F + C, "object": F,
             "pose_outputs": 7 * (profile.max_symmetries + 1)}
 
 
@@ -534,7 +534,8 @@ def _sizes_with(**changes):
     def wrong(profile):
         sizes = head_input_sizes(profile)
         F, C, M = profile.feature_dim, profile.context_dim, profile.max_symmetries
-        values = {"F+C": F + C, "3F+C": 3 * F + C, "7M": 7 * M, "C0": profile.relation_mlp[0]}
+        values = {"F+C": F + C, "3F+C": 3 * F + C, "7M": 7 * M, "C": C,
+                  "F+C0": F + profile.relation_mlp[0]}
         return {**sizes, **{key: values[v] for key, v in changes.items()}}
     return wrong
 
@@ -543,7 +544,8 @@ def _sizes_with(**changes):
     (_sizes_with(group="3F+C"), "3F \\+ C: each patch feature"),
     (_sizes_with(patch="F+C"), "2F; with the context"),
     (_sizes_with(pose_outputs="7M"), "identity too"),
-    (_sizes_with(context="C0"), "\\*last\\* width"),
+    (_sizes_with(context="F+C0"), "\\*last\\* width"),
+    (_sizes_with(context="C"), "\\[object feature, context\\]: F \\+ C"),
     (lambda profile: list(head_input_sizes(profile).values()), "Return a dict"),
 ])
 def test_head_input_sizes_mistakes_are_explained(wrong, message):

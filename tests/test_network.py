@@ -299,7 +299,13 @@ def test_group_size_and_context_switch():
     torch.manual_seed(0)
     no_ctx = StablePoseNet(PROFILE, use_context=False).eval()
     assert not torch.allclose(plain(batch).group_t, no_ctx(batch).group_t)
-    assert torch.allclose(no_ctx(batch).context_quat[0], no_ctx(batch).context_quat[1])
+    # Without context the context heads see [object feature, zeros]: the object alone.
+    out = no_ctx(batch)
+    center = batch.object_points.mean(dim=1)
+    object_feat = no_ctx.encoder(batch.object_points - center[:, None])
+    head_in = torch.cat([object_feat, torch.zeros(len(center), no_ctx.relation.out_channels)], -1)
+    torch.testing.assert_close(out.context_quat, no_ctx.context_pose(head_in, center)[0])
+    assert not torch.allclose(out.context_quat, plain(batch).context_quat)
 
 
 def test_axis_loss_ignores_the_axis_sign_only_for_flip_symmetric_objects(data):

@@ -19,7 +19,13 @@ The network of Section 4.3 of the paper, in four parts:
      point-to-plane / point-to-axis losses).
    * the two fallbacks: "object" heads on the object feature alone (fewer than 3 patches:
      the paper's "PointNet++ on the object points", here the shared encoder's object
-     feature), and "context" heads on the context feature (no stable group).
+     feature), and "context" heads on ``[object feature, context]`` (no stable group). The
+     paper's context head sees the context alone; every other head here sees the object
+     feature (through the patch features). Without it, in a 20-epoch ``cpu`` run the context
+     axis head placed continuous objects far worse than the object head did (ADI recall 0.32
+     against 0.74 on the 31 such test targets that took the context fallback), so the context
+     heads get it too: the context-fallback targets then went from 0.61 to 0.72, all targets
+     from 0.73 to 0.78 (``book/reproducing.md``).
 4. Symmetry. Every pose head outputs ``H = max_symmetries + 1`` pose hypotheses (fixed
    slots). An object with M discrete symmetries uses the first ``M + 1`` slots and the loss
    matches them to its M + 1 symmetric ground truths by optimal assignment ("back-propagate
@@ -189,7 +195,7 @@ class NetworkOutput:
         group_axis_point, group_axis_dir: (B, G, 3) rotation axis per group.
         patch_quat, patch_t: (B, P, H, 4), (B, P, H, 3) pose hypotheses per patch.
         context_quat, context_t, context_axis_point, context_axis_dir: (B, H, 4), (B, H, 3),
-            (B, 3), (B, 3) the no-stable-group fallback (from the context feature).
+            (B, 3), (B, 3) the no-stable-group fallback (from ``[object feature, context]``).
         object_quat, object_t, object_axis_point, object_axis_dir: the same shapes, the
             fewer-than-3-patches fallback (from the object feature).
         route: (B,) long, ROUTE_GROUP / ROUTE_CONTEXT / ROUTE_OBJECT (``PatchBatch.route``).
@@ -287,8 +293,8 @@ class StablePoseNet(nn.Module):
             heads take ``k`` concatenated patch features.
         use_context: feed the inter-patch context feature to the group and patch heads.
             ``False`` is the paper's "without context" ablation: the context is replaced by
-            zeros, so those heads see patch features only (the context fallback head then
-            predicts from zeros, i.e. a learned constant).
+            zeros, so those heads see patch features only (the context fallback heads then
+            see the object feature only).
     """
 
     def __init__(self, profile: NetworkProfile | str = "cpu", group_size: int = 3,
@@ -309,8 +315,8 @@ class StablePoseNet(nn.Module):
         self.group_pose = PoseHead(group_in, p.head_hidden, H)
         self.group_axis = AxisHead(group_in, p.head_hidden)
         self.patch_pose = PoseHead(2 * F + C, p.head_hidden, H)
-        self.context_pose = PoseHead(C, p.head_hidden, H)
-        self.context_axis = AxisHead(C, p.head_hidden)
+        self.context_pose = PoseHead(F + C, p.head_hidden, H)
+        self.context_axis = AxisHead(F + C, p.head_hidden)
         self.object_pose = PoseHead(F, p.head_hidden, H)
         self.object_axis = AxisHead(F, p.head_hidden)
 
@@ -358,8 +364,9 @@ class StablePoseNet(nn.Module):
         group_axis_point, group_axis_dir = self.group_axis(group_in,
                                                            center[:, None].expand(B, G, 3))
         patch_quat, patch_t = self.patch_pose(patch_in, center[:, None].expand(B, P, 3))
-        context_quat, context_t = self.context_pose(context, center)
-        context_axis_point, context_axis_dir = self.context_axis(context, center)
+        context_in = torch.cat([object_feat, context], dim=-1)
+        context_quat, context_t = self.context_pose(context_in, center)
+        context_axis_point, context_axis_dir = self.context_axis(context_in, center)
         object_quat, object_t = self.object_pose(object_feat, center)
         object_axis_point, object_axis_dir = self.object_axis(object_feat, center)
         return NetworkOutput(
