@@ -149,7 +149,8 @@ PROFILE_DEFAULTS: dict[str, dict] = {
     # cpu: the small preset (3 653 training crops) on a CPU. Measured with one thread per run
     # and three runs sharing 2 cores: warm-up epochs 3-6.5 min, full epochs 4-10 min, 20 epochs
     # about 2 h a StablePose run (reproduce --profile cpu trains the variants one by one).
-    # 20, not 12: from epoch 12 to 20 StablePose's ADI recall rose from 0.666 to 0.729.
+    # 20, not 12: from epoch 12 to 20 StablePose's ADI recall rose from 0.666 to 0.729 (a run
+    # of the earlier layout, whose context heads did not read the object feature).
     "cpu": dict(profile="cpu", epochs=20, warmup_epochs=2, batch_size=16, lr=5e-4,
                 lr_step_epochs=2, max_groups=16, max_patches=12, val_fraction=0.1),
     # paper: the published recipe; the decay (x 0.9 every 20 epochs) is the release's, the
