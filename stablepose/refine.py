@@ -2,9 +2,12 @@
 
 Every pose estimator in the kit (the PPF and FPFH baselines, StablePose's inference) ends the
 same way: the model, placed at the estimated ``T_m2c``, is pulled onto the observed points
-by ICP (Besl and McKay 1992; point-to-plane: Chen and Medioni 1992). ``refine_icp`` runs
-Open3D's ``registration_icp`` with the *model* as the source and the *scene* as the target,
-so the transformation it returns maps model to camera, like ``T_m2c``.
+by ICP (Besl and McKay 1992; point-to-plane: Chen and Medioni 1992). Each iteration pairs
+every (camera-facing) model point with its nearest scene point within the correspondence
+distance (Open3D's k-d tree search, ``open3d.core.nns``) and solves for the motion that best
+aligns the pairs (Open3D's ``TransformationEstimationPointToPoint`` / ``...PointToPlane``).
+The *model* is the source and the *scene* the target, so the result maps model to camera,
+like ``T_m2c``.
 
 Three details matter for a partial view of a complete model:
 
@@ -22,17 +25,25 @@ Three details matter for a partial view of a complete model:
   that slide the visible surface over itself (along and about a cylinder's axis, within a
   plane): the *slippable motions* of Gelfand et al. 2003 that StablePose's stability score
   is about. Open3D solves them undamped; from 5 deg / 5 mm off, plain point-to-plane ICP
-  jumped off a tube in 10 of 10 trials (flanged cylinder 5/10, D-shaft 4/10). So a
-  point-to-plane round that moves any model point farther than the correspondence
-  distance is redone point-to-point (0 of 10 failed on each of those parts).
-- **A thinned scene for the coarse stages.** Open3D builds a k-d tree of the scene at every
-  ``registration_icp`` call (six a stage with culling), and a full-resolution crop has many
-  points (median 8 700 on the `cpu` run's 406 validation crops) against 500 model points. The coarse
-  stages therefore register onto at most ``MAX_SCENE_POINTS`` scene points (an even stride
-  through the crop's pixels); the last stage and the fitness use every point, which keeps the
-  precision (thinning every stage moved a clean crop's true pose by 0.18 deg). On those crops,
-  same machine and load: 89 ms an object unthinned, 49 ms thinned; ADI recall after ICP 0.946
-  and 0.943.
+  (``registration_icp``) jumped off a tube in 10 of 10 trials (flanged cylinder 5/10,
+  D-shaft 4/10). So a point-to-plane step that moves any model point farther than the
+  correspondence distance is replaced by the point-to-point step (then 0 of 10 failed on
+  each of those parts).
+- **Trees built once.** A k-d tree of a full-resolution crop (median 8 700 points on the
+  `cpu` run's 406 validation crops, against 500 model points) costs about as much as ten
+  nearest-neighbour queries of the model; Open3D's ``registration_icp`` builds one at every
+  call, and back-face culling needs a call every few iterations. :class:`IcpScene` builds the
+  crop's trees once and serves every ICP run and fit score on it (PPF refines five
+  hypotheses per crop, StablePose three). The coarse stages search at most
+  ``MAX_SCENE_POINTS`` scene points (an even stride through the crop's pixels) and align at
+  most ``COARSE_MODEL_POINTS`` model points; the last stage and the fitness use every point,
+  which keeps the precision. A stage ends after ``iterations`` or once an iteration moves no
+  model point more than ``CONVERGED`` x the diameter. On the 300 test crops the `cpu` run
+  shares with the classical peers, starting from its StablePose poses (same machine and
+  load): ADI recall after ICP 0.947 at 52 ms an object with ``registration_icp`` (30
+  iterations a stage), 0.950 at 23 ms this way; on the 406 validation crops 0.931 at 54 ms
+  and 0.924 at 28 ms. Looser settings cost recall there: ``CONVERGED`` 3e-3 0.909, 100 coarse
+  model points 0.911, 20 iterations a stage 0.914.
 - **Back-face culling.** The camera sees one side of the object. Model points whose normals
   face away from the camera at the current pose cannot have a partner in the scene, yet on a
   thin part (an 8 mm plate) they lie within the correspondence distance of the front face
@@ -40,10 +51,11 @@ Three details matter for a partial view of a complete model:
   points facing the camera (``n_c . x_c < 0``), re-selected every ``CULL_EVERY`` iterations
   as the pose moves.
 
-The score of a pose (``evaluate_fit``) is Open3D's *fitness*: the fraction of those
-camera-facing model points that have a scene point within a distance, with the RMSE of
-those inlier distances. Self-occluded model points count against it, so a perfect pose of a
-concave part scores below 1; it ranks hypotheses of the same object, it is not a probability.
+The score of a pose (``IcpScene.fit``, ``evaluate_fit``) is Open3D's *fitness*: the fraction
+of the camera-facing model points that have a scene point within a distance, with the RMSE
+of those inlier distances. Self-occluded model points count against it, so a perfect pose of
+a concave part scores below 1; it ranks hypotheses of the same object, it is not a
+probability.
 
 Determinism: ICP has no randomness, but Open3D sums its normal equations over OpenMP
 threads in no fixed order, so with several threads two identical calls differed in the last
@@ -63,10 +75,11 @@ from scipy.spatial import ConvexHull, QhullError
 from scipy.spatial.distance import pdist
 
 from stablepose.checks import positive
-from stablepose.geometry import apply, check_pose, rotate
+from stablepose.geometry import check_pose
 
-__all__ = ["ICP_STAGES", "MAX_SCENE_POINTS", "CULL_EVERY", "METHODS", "check_cloud",
-           "cloud_diameter", "open3d_quiet_serial", "evaluate_fit", "refine_icp"]
+__all__ = ["ICP_STAGES", "MAX_SCENE_POINTS", "COARSE_MODEL_POINTS", "CULL_EVERY", "CONVERGED",
+           "METHODS", "check_cloud", "cloud_diameter", "open3d_quiet_serial", "IcpScene",
+           "evaluate_fit", "refine_icp"]
 
 #: Correspondence distances of the coarse-to-fine stages, as fractions of the diameter.
 ICP_STAGES = (0.3, 0.15, 0.05, 0.025)
@@ -74,8 +87,14 @@ ICP_STAGES = (0.3, 0.15, 0.05, 0.025)
 #: The coarse ICP stages register onto at most this many scene points (see the docstring).
 MAX_SCENE_POINTS = 4000
 
+#: The coarse ICP stages align at most this many of the camera-facing model points.
+COARSE_MODEL_POINTS = 150
+
 #: With model normals, the camera-facing model points are re-selected every this many steps.
 CULL_EVERY = 5
+
+#: A stage ends once an iteration moves no model point more than this fraction of the diameter.
+CONVERGED = 1e-3
 
 #: ICP error metrics ``refine_icp`` accepts.
 METHODS = ("point_to_plane", "point_to_point")
@@ -165,123 +184,192 @@ def _cloud(points: np.ndarray, normals: np.ndarray | None = None) -> o3d.geometr
     return pc
 
 
+def _moved(T: np.ndarray, points: np.ndarray) -> np.ndarray:
+    """``apply(T, points)`` without its input checks, for the ICP loop's checked arrays."""
+    return points @ T[:3, :3].T + T[:3, 3]
+
+
 def _facing(T: np.ndarray, model_points: np.ndarray, model_normals: np.ndarray | None):
     """The model points that face the camera at pose ``T`` (all of them without normals)."""
     if model_normals is None:
         return model_points
-    facing = np.einsum("ij,ij->i", rotate(T[:3, :3], model_normals), apply(T, model_points)) < 0
+    facing = np.einsum("ij,ij->i", model_normals @ T[:3, :3].T, _moved(T, model_points)) < 0
     # A pose that shows (almost) nothing, e.g. behind the camera, keeps every point.
     return model_points[facing] if np.count_nonzero(facing) >= 3 else model_points
 
 
-def _largest_motion(T_a: np.ndarray, T_b: np.ndarray, points: np.ndarray) -> float:
-    """How far (metres) any of the model points moves between poses ``T_a`` and ``T_b``."""
-    return float(np.linalg.norm(apply(T_b, points) - apply(T_a, points), axis=1).max())
+def _largest_motion(delta: np.ndarray, points: np.ndarray) -> float:
+    """How far (metres) the motion ``delta`` (4, 4) moves any of ``points`` (N, 3)."""
+    return float(np.sqrt(np.max(np.sum((_moved(delta, points) - points) ** 2, axis=1))))
+
+
+class _NearestScenePoint:
+    """Nearest-neighbour queries into a fixed cloud (Open3D's k-d tree search, built once)."""
+
+    def __init__(self, points: np.ndarray):
+        self._search = o3d.core.nns.NearestNeighborSearch(o3d.core.Tensor(points))
+        self._search.knn_index()
+
+    def query(self, queries: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """For each of ``queries`` (Q, 3): the distance (metres) to and index of its nearest
+        point, ``(Q,) float64`` and ``(Q,) int``."""
+        index, squared = self._search.knn_search(o3d.core.Tensor(queries), 1)
+        return np.sqrt(squared.numpy()[:, 0]), index.numpy()[:, 0]
+
+
+def _even_stride(count: int, at_most: int) -> np.ndarray:
+    """Indices of at most ``at_most`` of ``count`` items, evenly spread (all when fewer)."""
+    if count <= at_most:
+        return np.arange(count)
+    return np.linspace(0, count - 1, at_most).round().astype(int)
+
+
+def _check_method(method: str, normals) -> None:
+    if method not in METHODS:
+        raise ValueError(f"method: expected one of {METHODS}, found {method!r}")
+    if method == "point_to_plane" and normals is None:
+        raise ValueError("scene_normals: point_to_plane ICP needs the scene normals, found None "
+                         "(pass them or use method='point_to_point')")
+
+
+class IcpScene:
+    """An object crop made ready for ICP: its points, normals and k-d trees, built once.
+
+    Every ICP run and fit score on the crop shares the trees (see the module docstring): a
+    PPF crop refines five hypotheses, and a tree costs more than ten ICP iterations.
+
+    Args:
+        points: (N, 3) float, metres, camera frame: the object's observed points.
+        normals: (N, 3) normals (any orientation), or None (then point-to-point ICP only).
+
+    Raises:
+        ValueError: on a malformed cloud (``check_cloud``).
+    """
+
+    def __init__(self, points, normals=None):
+        self.points, self.normals = check_cloud(points, normals, "scene")
+        self._tree = _NearestScenePoint(self.points)
+        self._cloud = _cloud(self.points, self.normals)
+        keep = _even_stride(len(self.points), MAX_SCENE_POINTS)
+        self._coarse_tree = _NearestScenePoint(self.points[keep])
+        self._coarse_cloud = _cloud(self.points[keep])
+
+    def fit(self, T, model_points, model_normals=None,
+            max_correspondence: float = 0.0025) -> tuple[float, float]:
+        """How well the model at pose ``T`` explains the scene.
+
+        Args:
+            T: (4, 4) pose ``T_m2c``, metres.
+            model_points: (M, 3) float, metres, model frame.
+            model_normals: (M, 3) outward model normals, or None (then no back-face culling).
+            max_correspondence: inlier distance, metres.
+
+        Returns:
+            ``(fitness, rmse)``: the fraction in [0, 1] of camera-facing model points with a
+            scene point within ``max_correspondence``, and the RMSE (metres) of those
+            distances (0 when there is no inlier).
+        """
+        T = check_pose(T, "T")
+        model, normals = check_cloud(model_points, model_normals, "model")
+        distance = positive(max_correspondence, "max_correspondence")
+        gaps, _ = self._tree.query(_moved(T, _facing(T, model, normals)))
+        inliers = gaps[gaps <= distance]
+        if len(inliers) == 0:
+            return 0.0, 0.0
+        return len(inliers) / len(gaps), float(np.sqrt(np.mean(inliers ** 2)))
+
+    def refine(self, T_init, model_points, model_normals=None, *, max_correspondence=None,
+               iterations: int = 30, method: str = "point_to_plane",
+               diameter: float | None = None) -> tuple[np.ndarray, float, float]:
+        """Refine a pose by coarse-to-fine ICP of the model onto this scene.
+
+        Args:
+            T_init: (4, 4) starting pose ``T_m2c`` (model to camera), metres.
+            model_points: (M, 3) float, metres, model frame.
+            model_normals: (M, 3) outward model normals, or None; when given, model points
+                that face away from the camera are left out (see the module docstring).
+            max_correspondence: the stages' correspondence distances in metres, coarse to
+                fine (a number for one stage); None means ``ICP_STAGES`` x ``diameter``.
+            iterations: the most ICP iterations per stage; a stage also ends once an
+                iteration moves no model point more than ``CONVERGED`` x ``diameter``.
+            method: error metric of the last stage (the coarse ones are point-to-point):
+                ``"point_to_plane"`` (needs the scene normals) or ``"point_to_point"``.
+            diameter: object diameter in metres; None computes it from ``model_points``
+                (``cloud_diameter``).
+
+        Returns:
+            ``(T (4, 4) float64, fitness, rmse)``: the refined ``T_m2c`` and :meth:`fit` of it
+            at the finest distance. A stage with fewer than three correspondences leaves the
+            pose as it was, it does not raise.
+
+        Raises:
+            ValueError: on malformed poses, clouds, distances, iterations or method.
+        """
+        T = check_pose(T_init, "T_init")
+        _check_method(method, self.normals)
+        if isinstance(iterations, bool) or not isinstance(iterations, (int, np.integer)) \
+                or iterations < 1:
+            raise ValueError(f"iterations: expected a positive integer, found {iterations!r}")
+        model, model_n = check_cloud(model_points, model_normals, "model")
+        diameter = cloud_diameter(model) if diameter is None else positive(diameter, "diameter")
+        distances = _distances(max_correspondence, diameter)
+        point_to_point = _REG.TransformationEstimationPointToPoint(False)
+        final = (_REG.TransformationEstimationPointToPlane() if method == "point_to_plane"
+                 else point_to_point)
+        with open3d_quiet_serial():
+            for k, distance in enumerate(distances):
+                last = k == len(distances) - 1
+                estimation = final if last else point_to_point
+                tree, target = ((self._tree, self._cloud) if last
+                                else (self._coarse_tree, self._coarse_cloud))
+                for step in range(int(iterations)):
+                    if step % CULL_EVERY == 0:
+                        source = _facing(T, model, model_n)
+                        if not last:
+                            source = source[_even_stride(len(source), COARSE_MODEL_POINTS)]
+                    moved = _moved(T, source)
+                    gaps, partners = tree.query(moved)
+                    found = np.flatnonzero(gaps <= distance)
+                    if len(found) < 3:
+                        break
+                    pairs = o3d.utility.Vector2iVector(
+                        np.column_stack([found, partners[found]]).astype(np.int32))
+                    moved_cloud = _cloud(moved)
+                    delta = np.asarray(estimation.compute_transformation(moved_cloud, target,
+                                                                         pairs))
+                    if estimation is not point_to_point \
+                            and _largest_motion(delta, moved) > distance:
+                        # A sliding direction made the point-to-plane system (near) singular.
+                        delta = np.asarray(point_to_point.compute_transformation(
+                            moved_cloud, target, pairs))
+                    T = delta @ T
+                    if _largest_motion(delta, moved) < CONVERGED * diameter:
+                        break
+        fitness, rmse = self.fit(T, model, model_n, distances[-1])
+        return T, fitness, rmse
 
 
 def evaluate_fit(T, scene_points, model_points, model_normals=None,
                  max_correspondence: float = 0.0025) -> tuple[float, float]:
-    """How well the model at pose ``T`` explains the scene.
+    """:meth:`IcpScene.fit` of one pose on a crop ``scene_points`` (N, 3), metres."""
+    return IcpScene(scene_points).fit(T, model_points, model_normals, max_correspondence)
+
+
+def refine_icp(T_init, scene_points, scene_normals, model_points, model_normals=None,
+               **options) -> tuple[np.ndarray, float, float]:
+    """:meth:`IcpScene.refine` of one pose on a crop; to refine several poses on the same
+    crop, build one :class:`IcpScene` and call its ``refine`` for each.
 
     Args:
-        T: (4, 4) pose ``T_m2c``, metres.
-        scene_points: (N, 3) float, metres, camera frame.
-        model_points: (M, 3) float, metres, model frame.
-        model_normals: (M, 3) outward model normals, or None (then no back-face culling).
-        max_correspondence: inlier distance, metres.
+        T_init: (4, 4) starting pose ``T_m2c``, metres.
+        scene_points, scene_normals: (N, 3) the crop's points (metres, camera frame) and
+            normals (or None for ``method="point_to_point"``).
+        model_points, model_normals: (M, 3) model points (metres) and outward normals.
+        options: ``max_correspondence``, ``iterations``, ``method``, ``diameter`` of
+            :meth:`IcpScene.refine`.
 
     Returns:
-        ``(fitness, rmse)``: the fraction in [0, 1] of camera-facing model points with a scene
-        point within ``max_correspondence``, and the RMSE (metres) of those distances
-        (0 when there is no inlier).
+        ``(T (4, 4), fitness, rmse)``.
     """
-    T = check_pose(T, "T")
-    scene, _ = check_cloud(scene_points, None, "scene")
-    model, normals = check_cloud(model_points, model_normals, "model")
-    dist = positive(max_correspondence, "max_correspondence")
-    with open3d_quiet_serial():
-        res = _REG.evaluate_registration(_cloud(_facing(T, model, normals)), _cloud(scene), dist,
-                                         T)
-    return float(res.fitness), float(res.inlier_rmse)
-
-
-# ----------------------------------------------------------------------------- ICP
-
-def refine_icp(T_init, scene_points, scene_normals, model_points, model_normals=None, *,
-               max_correspondence=None, iterations: int = 30, method: str = "point_to_plane",
-               diameter: float | None = None) -> tuple[np.ndarray, float, float]:
-    """Refine a pose by coarse-to-fine ICP of the model onto the scene.
-
-    Args:
-        T_init: (4, 4) starting pose ``T_m2c`` (model to camera), metres.
-        scene_points: (N, 3) float, metres, camera frame: the object's observed points
-            (the coarse stages use ``MAX_SCENE_POINTS`` of them at most).
-        scene_normals: (N, 3) scene normals (any orientation for point-to-plane), or None
-            for ``method="point_to_point"``.
-        model_points: (M, 3) float, metres, model frame.
-        model_normals: (M, 3) outward model normals, or None; when given, model points that
-            face away from the camera are left out (see the module docstring).
-        max_correspondence: the stages' correspondence distances in metres, coarse to fine
-            (a number for one stage); None means ``ICP_STAGES`` x ``diameter``.
-        iterations: the most ICP iterations per stage (Open3D also stops a run when fitness
-            and RMSE change by less than 1e-6 relative).
-        method: error metric of the last stage (the coarse ones are point-to-point):
-            ``"point_to_plane"`` (needs ``scene_normals``) or ``"point_to_point"``.
-        diameter: object diameter in metres for the default distances; None computes it
-            from ``model_points`` (``cloud_diameter``).
-
-    Returns:
-        ``(T (4, 4) float64, fitness, rmse)``: the refined ``T_m2c`` and ``evaluate_fit`` of
-        it at the finest distance. A stage without any correspondence leaves the pose as it
-        was (fitness 0), it does not raise.
-
-    Raises:
-        ValueError: on malformed poses, clouds, distances, iterations or method.
-    """
-    T = check_pose(T_init, "T_init")
-    if method not in METHODS:
-        raise ValueError(f"method: expected one of {METHODS}, found {method!r}")
-    if method == "point_to_plane" and scene_normals is None:
-        raise ValueError("scene_normals: point_to_plane ICP needs the scene normals, found None "
-                         "(pass them or use method='point_to_point')")
-    if isinstance(iterations, bool) or not isinstance(iterations, (int, np.integer)) \
-            or iterations < 1:
-        raise ValueError(f"iterations: expected a positive integer, found {iterations!r}")
-    scene, scene_n = check_cloud(scene_points, scene_normals, "scene")
-    model, model_n = check_cloud(model_points, model_normals, "model")
-    if max_correspondence is None:
-        diameter = cloud_diameter(model) if diameter is None else positive(diameter, "diameter")
-    distances = _distances(max_correspondence, diameter if max_correspondence is None else 1.0)
-
-    point_to_point = _REG.TransformationEstimationPointToPoint(False)
-    final = (_REG.TransformationEstimationPointToPlane() if method == "point_to_plane"
-             else point_to_point)
-    # Without normals one Open3D call per stage; with them, re-cull every CULL_EVERY steps.
-    per_round = int(iterations) if model_n is None else min(CULL_EVERY, int(iterations))
-    rounds = -(-int(iterations) // per_round)
-    criteria = _REG.ICPConvergenceCriteria(relative_fitness=1e-6, relative_rmse=1e-6,
-                                           max_iteration=per_round)
-    full = _cloud(scene, scene_n)
-    thinned = full
-    if len(scene) > MAX_SCENE_POINTS:
-        keep = np.linspace(0, len(scene) - 1, MAX_SCENE_POINTS).round().astype(int)
-        thinned = _cloud(scene[keep], None if scene_n is None else scene_n[keep])
-    with open3d_quiet_serial():
-        for k, dist in enumerate(distances):
-            last = k == len(distances) - 1
-            estimation, target = (final, full) if last else (point_to_point, thinned)
-            for _ in range(rounds):
-                points = _facing(T, model, model_n)
-                source = _cloud(points)
-                T_new = np.array(_REG.registration_icp(source, target, dist, T, estimation,
-                                                       criteria).transformation)
-                if estimation is not point_to_point and _largest_motion(T, T_new, points) > dist:
-                    # A sliding direction made the point-to-plane system (near) singular.
-                    T_new = np.array(_REG.registration_icp(source, target, dist, T,
-                                                           point_to_point,
-                                                           criteria).transformation)
-                step, T = np.abs(T_new - T).max(), T_new
-                if step < 1e-9:
-                    break
-    fitness, rmse = evaluate_fit(T, scene, model, model_n, distances[-1])
-    return T, fitness, rmse
+    return IcpScene(scene_points, scene_normals).refine(T_init, model_points, model_normals,
+                                                        **options)

@@ -185,3 +185,19 @@ def test_bad_input(bracket):
         refine.refine_icp(T, *args, diameter=0.0)
     with pytest.raises(ValueError, match="max_correspondence"):
         refine.evaluate_fit(T, scene_points, points, normals, "far")
+
+
+def test_one_scene_serves_several_poses(bracket):
+    """An IcpScene's trees are built once: refining two poses on it gives what two
+    refine_icp calls give, and its fit is evaluate_fit's."""
+    part, points, normals, T, scene_points, scene_normals = bracket
+    rng = np.random.default_rng(7)
+    starts = [compose(T, _perturbation(rng)) for _ in range(2)]
+    scene = refine.IcpScene(scene_points, scene_normals)
+    for T0 in starts:
+        shared = scene.refine(T0, points, normals)
+        alone = refine.refine_icp(T0, scene_points, scene_normals, points, normals)
+        assert shared[0].tobytes() == alone[0].tobytes() and shared[1:] == alone[1:]
+        assert re(shared[0], T) < 0.5
+    assert scene.fit(T, points, normals, 0.0025) == refine.evaluate_fit(
+        T, scene_points, points, normals, 0.0025)

@@ -25,7 +25,7 @@ Facts measured while building it (opencv-contrib 5.1, 2 shared CPU cores):
   0.97 / 0.88 at 0.45 / 0.57 s; pass ``scene_step=1/40`` for speed.
 - **Refinement.** OpenCV's own ``ICP.registerModelToScene`` made the poses worse in our
   trials (``l_bracket``, top 5 hypotheses); the hypotheses are refined with
-  ``stablepose.refine.refine_icp`` (point-to-plane, coarse to fine, back-face culled) and
+  ``stablepose.refine.IcpScene.refine`` (point-to-plane, coarse to fine, back-face culled) and
   the best-fitting one is kept.
 - **A flat cloud crashes it.** A scene or model with no extent along x, y or z (a plane
   at one depth, which quantised depth can produce) ends the process with a segmentation
@@ -44,13 +44,7 @@ import numpy as np
 
 from stablepose.baselines import BaselineResult
 from stablepose.checks import positive
-from stablepose.refine import (
-    ICP_STAGES,
-    check_cloud,
-    cloud_diameter,
-    evaluate_fit,
-    refine_icp,
-)
+from stablepose.refine import ICP_STAGES, IcpScene, check_cloud, cloud_diameter, evaluate_fit
 
 __all__ = ["PPFEstimator", "MIN_SCENE_POINTS", "MIN_EXTENT"]
 
@@ -91,7 +85,8 @@ class PPFEstimator:
             ``relativeSceneSampleStep``; 1/5 = every 5th).
         scene_distance: scene sampling step, relative (OpenCV ``relativeSceneDistance``).
         n_hypotheses: how many of the best-voted poses are refined; the best fit is returned.
-        refine: refine with ``refine_icp``; without it the top-voted pose is returned.
+        refine: refine with the kit's ICP (``IcpScene.refine``); without it the top-voted pose
+            is returned.
         diameter: object diameter in metres for the ICP distances and the score; None computes
             it from the model points.
 
@@ -164,8 +159,9 @@ class PPFEstimator:
             fitness, _ = evaluate_fit(poses[0], scene_points, self.model_points,
                                       self.model_normals, ICP_STAGES[-1] * self.diameter)
             return BaselineResult(poses[0], fitness, time.perf_counter() - start)
-        fits = [refine_icp(T, scene_points, scene_normals, self.model_points, self.model_normals,
-                           diameter=self.diameter) for T in poses]
+        scene = IcpScene(scene_points, scene_normals)
+        fits = [scene.refine(T, self.model_points, self.model_normals, diameter=self.diameter)
+                for T in poses]
         # The best fit wins; the lower RMSE breaks ties; then the better-voted hypothesis.
         T, fitness, _ = max(fits, key=lambda f: (f[1], -f[2]))
         return BaselineResult(T, fitness, time.perf_counter() - start)
