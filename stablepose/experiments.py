@@ -77,6 +77,7 @@ from scipy.spatial.transform import Rotation
 from stablepose.data.bop import BopDataset, atomic_write_bytes
 from stablepose.data.generate import TEST_SPLIT
 from stablepose.geometry import apply, check_pose, invert, perpendicular_basis
+from stablepose.inference import ICP_HYPOTHESES
 from stablepose.metrics import (
     MIN_VISIB_FRACT,
     SISO_ADD_THRESHOLD,
@@ -144,6 +145,8 @@ CLASSICAL: dict[str, dict] = {
 """Classical depth-only peers (stablepose.baselines) and the paper's numbers where it has them."""
 
 ICP_ROW, ICP_LABEL = "stablepose_icp", "StablePose + ICP (kit; not in the paper)"
+_ICP_START_NAMES = {"route": "the route's pose", "object": "the object head's",
+                    "context": "the context head's"}
 """The main table's extra row: the ``stablepose`` run with every pose refined by the kit's ICP
 against the classical peers' model cloud, so that it can be set against PPF + ICP and FPFH +
 RANSAC + ICP on equal terms (the paper reports StablePose without refinement)."""
@@ -321,14 +324,16 @@ def _mm_deg(errors: np.ndarray) -> np.ndarray:
 # Evaluation
 # ---------------------------------------------------------------------------------------
 
-ROW_FIELDS = ("method", "scene_id", "im_id", "gt_index", "obj_id", "visib_fract", "diameter",
-              "status", "route", "seconds", "add", "adi", "mssd", "vsd",
-              "dt_x_mm", "dt_y_mm", "dt_z_mm", "dr_x_deg", "dr_y_deg", "dr_z_deg", "pose")
-"""Columns of the per-target records (and of ``targets/NAME.csv``): errors in metres except
-the per-DoF ones (mm, degrees); ``pose`` is the estimate's 16 row-major numbers (metres)."""
-
-DOF_FIELDS = ROW_FIELDS[14:20]
+DOF_FIELDS = ("dt_x_mm", "dt_y_mm", "dt_z_mm", "dr_x_deg", "dr_y_deg", "dr_z_deg")
 """The per-DoF error columns (mm, degrees) of the records."""
+
+ROW_FIELDS = ("method", "scene_id", "im_id", "gt_index", "obj_id", "visib_fract", "diameter",
+              "status", "route", "refined_from", "seconds", "add", "adi", "mssd", "vsd",
+              *DOF_FIELDS, "pose")
+"""Columns of the per-target records (and of ``targets/NAME.csv``): errors in metres except
+the per-DoF ones (mm, degrees); ``refined_from`` is the ICP hypothesis a refined StablePose
+pose came from (``PoseEstimate.refined_from``, "" without ICP); ``pose`` is the estimate's
+16 row-major numbers (metres)."""
 
 PATCH_FIELDS = ("method", "scene_id", "im_id", "gt_index", "obj_id", "patch", "kind",
                 *DOF_FIELDS)
@@ -368,7 +373,7 @@ class _Evaluator:
         return obj["peer_cloud"]
 
     def row(self, method: str, target: Target, frame, T_est, status: str, route: str,
-            seconds: float) -> dict:
+            seconds: float, refined_from: str = "") -> dict:
         obj = self.object(target.obj_id)
         inst = frame.instances[target.gt_index]
         diameter = float(obj["info"]["diameter"])
@@ -382,7 +387,8 @@ class _Evaluator:
         return dict(method=method, scene_id=target.scene_id, im_id=target.im_id,
                     gt_index=target.gt_index, obj_id=target.obj_id,
                     visib_fract=target.visib_fract, diameter=diameter, status=status,
-                    route=route, seconds=float(seconds), add=record.add, adi=record.adi,
+                    route=route, refined_from=refined_from, seconds=float(seconds),
+                    add=record.add, adi=record.adi,
                     mssd=record.mssd, vsd=record.vsd,
                     **dict(zip(DOF_FIELDS, (float(x) for x in dof), strict=True)),
                     pose=None if T_est is None else np.asarray(T_est, dtype=np.float64))
@@ -460,7 +466,7 @@ def evaluate_run(run_dir, dataset: BopDataset, targets: Sequence[Target] | None 
                 req["model_points"], req["model_normals"] = evaluator.peer_cloud(t.obj_id)
         for t, est in zip(group, estimator.estimate_batch(requests, icp=icp), strict=True):
             rows.append(evaluator.row(method, t, frame, est.T_m2c if est.ok else None,
-                                      est.status, est.route, est.seconds))
+                                      est.status, est.route, est.seconds, est.refined_from))
             if patch_errors:
                 rows[-1]["patches"] = evaluator.patch_rows(method, t, frame, est)
     return rows
@@ -487,7 +493,8 @@ def evaluate_classical(dataset: BopDataset, method: str, targets: Sequence[Targe
 
     The crop's valid points and normals come from ``crop_object`` (depth and the ground-truth
     visible mask); each object's estimator is built once (``EstimatorCache``) from
-    ``CLASSICAL_POINTS`` model points. ``seconds`` is the estimate's time, without the
+    ``CLASSICAL_POINTS`` model points. ``seconds`` is the time of the crop (its points and
+    normals, as the learned methods' time includes it) and the estimate, without the
     per-object training. Returns rows as :func:`evaluate_run` does (``route`` is the method).
     """
     if method not in CLASSICAL:
@@ -506,11 +513,15 @@ def evaluate_classical(dataset: BopDataset, method: str, targets: Sequence[Targe
         for (scene_id, im_id), group in _by_frame(targets).items():
             frame = dataset.frame(scene_id, im_id)
             for t in group:
+                estimator = cache[t.obj_id]     # trained here on first use, not timed
+                start = time.perf_counter()
                 points, normals, valid, _ = crop_object(frame.depth, frame.camera,
                                                         frame.instances[t.gt_index].mask_visib)
-                result = cache[t.obj_id].estimate(points[valid], normals[valid])
+                crop_seconds = time.perf_counter() - start
+                result = estimator.estimate(points[valid], normals[valid])
                 rows.append(evaluator.row(method, t, frame, result.T_m2c if result.ok else None,
-                                          result.status, method, result.seconds))
+                                          result.status, method,
+                                          crop_seconds + result.seconds))
                 bar.update()
     return rows
 
@@ -525,7 +536,8 @@ def summarize(rows: Sequence[dict]) -> dict:
     Returns:
         dict: ``n_targets``, ``adi``, ``add``, ``vsd`` (recalls, via
         :func:`stablepose.metrics.compute_recalls`), ``ar_mssd``, ``seconds`` (mean per
-        object), ``failed`` (fraction without a pose) and ``routes`` (fraction per route).
+        object), ``failed`` (fraction without a pose), ``routes`` (fraction per route) and
+        ``refined_from`` (fraction per ICP hypothesis; empty without ICP).
     """
     if not rows:
         raise ValueError("rows: expected the records of at least one target, found none")
@@ -533,9 +545,12 @@ def summarize(rows: Sequence[dict]) -> dict:
                            mssd=r["mssd"], vsd=r["vsd"]) for r in rows]
     out = compute_recalls(records)
     routes = [r["route"] for r in rows]
+    starts = [r["refined_from"] for r in rows if r.get("refined_from")]
     out.update(seconds=float(np.mean([r["seconds"] for r in rows])),
                failed=float(np.mean([r["status"] != "ok" for r in rows])),
-               routes={k: routes.count(k) / len(routes) for k in sorted(set(routes))})
+               routes={k: routes.count(k) / len(routes) for k in sorted(set(routes))},
+               refined_from={k: starts.count(k) / len(rows) for k in ICP_HYPOTHESES
+                             if k in starts})
     return out
 
 
@@ -588,7 +603,8 @@ def _icp_settings() -> dict:
     from stablepose import refine
 
     return dict(icp_stages=list(refine.ICP_STAGES), max_scene_points=refine.MAX_SCENE_POINTS,
-                cull_every=refine.CULL_EVERY, classical_points=CLASSICAL_POINTS)
+                coarse_model_points=refine.COARSE_MODEL_POINTS, cull_every=refine.CULL_EVERY,
+                converged=refine.CONVERGED, classical_points=CLASSICAL_POINTS)
 
 
 def _settings_path(csv_path: Path) -> Path:
@@ -612,7 +628,7 @@ def _write_target_rows(path: Path, rows: Sequence[dict],
 
 def _read_target_rows(path: Path, fields: Sequence[str] = ROW_FIELDS) -> list[dict]:
     ints = {"scene_id", "im_id", "gt_index", "obj_id", "patch"}
-    text = {"method", "status", "route", "kind"}
+    text = {"method", "status", "route", "refined_from", "kind"}
     rows = []
     with open(path, newline="") as f:
         for raw in csv.DictReader(f):
@@ -663,9 +679,13 @@ def _cached_rows(csv_path: Path, newer_than: Path | None,
                  fields: Sequence[str] = ROW_FIELDS, settings: dict | None = None
                  ) -> list[dict] | None:
     """Rows cached by :func:`_write_target_rows`, or None when missing, older than
-    ``newer_than``, or (with ``settings``) written with other settings."""
+    ``newer_than``, written with other columns (by an earlier version) or (with
+    ``settings``) with other settings."""
     if not csv_path.is_file():
         return None
+    with open(csv_path, newline="") as f:
+        if next(csv.reader(f), None) != list(fields):
+            return None
     if newer_than is not None and newer_than.stat().st_mtime > csv_path.stat().st_mtime:
         return None
     if settings is not None:
@@ -766,11 +786,12 @@ def reproduce(profile: str = "tiny", out_dir="reproduce", data=None, seed: int =
     if "stablepose" in names:
         tic = time.perf_counter()
         run, cache = out / "runs" / "stablepose", out / "targets" / f"{ICP_ROW}.csv"
-        rows[ICP_ROW] = _cached_rows(cache, run / "last.pt", settings=icp_settings)
+        settings = dict(icp_settings, icp_hypotheses=list(ICP_HYPOTHESES))
+        rows[ICP_ROW] = _cached_rows(cache, run / "last.pt", settings=settings)
         if rows[ICP_ROW] is None:
             rows[ICP_ROW] = evaluate_run(run, dataset, targets, ICP_ROW, seed, progress,
                                          icp=True)
-            _write_target_rows(cache, rows[ICP_ROW], settings=icp_settings)
+            _write_target_rows(cache, rows[ICP_ROW], settings=settings)
         timings[f"evaluate {ICP_ROW}"] = time.perf_counter() - tic
     cap = CLASSICAL_MAX_TARGETS[profile] if max_classical_targets is None \
         else max_classical_targets
@@ -785,6 +806,11 @@ def reproduce(profile: str = "tiny", out_dir="reproduce", data=None, seed: int =
         timings[f"evaluate {name}"] = time.perf_counter() - tic
 
     summaries = {name: summarize(r) for name, r in rows.items()}
+    # The other rows on the classical peers' targets only, to compare like with like.
+    peer_keys = {(t.scene_id, t.im_id, t.gt_index) for t in classical_targets}
+    on_peer_targets = {name: summarize([r for r in rows[name] if (
+        r["scene_id"], r["im_id"], r["gt_index"]) in peer_keys])
+        for name in rows if name not in peers} if peers and peer_keys else {}
     tables = _tables(names, peers, summaries)
     patch_table = per_dof_patch_table([p for n in patch_rows for p in patch_rows[n]])
     figures = _figures(out, rows, patch_rows, patch_table, dataset, known)
@@ -804,7 +830,7 @@ def reproduce(profile: str = "tiny", out_dir="reproduce", data=None, seed: int =
                      variant_config(VARIANTS[0], profile, seed=seed, epochs=epochs,
                                     max_samples=max_samples),
                      len(targets), len(classical_targets), names, seconds, trained, timings,
-                     patch_table)
+                     patch_table, on_peer_targets)
     atomic_write_bytes(out / "report.md", report.encode())
     return dict(report=str(out / "report.md"), out_dir=str(out), main=tables["main"],
                 ablation=tables["ablation"], summaries=summaries, trained=trained,
@@ -979,7 +1005,8 @@ def format_table(rows: Sequence[dict], seconds: bool = True) -> str:
 
 
 def _report(profile, data, seed, command, tables, summaries, figures, config, n_targets,
-            n_classical, names, seconds, trained, timings, patch_table) -> str:
+            n_classical, names, seconds, trained, timings, patch_table,
+            on_peer_targets) -> str:
     import torch
 
     from stablepose import __version__
@@ -1008,14 +1035,17 @@ def _report(profile, data, seed, command, tables, summaries, figures, config, n_
         f"Test targets: the {n_targets} instances of the test split at least 10 % visible; "
         "detections are the ground-truth visible masks (every method gets the same perfect "
         "segmentation), one estimate per target, no ICP for the learned methods except the "
-        f"row `{ICP_ROW}` (the kit's addition: the StablePose run refined by the same ICP "
-        "and model cloud as the classical peers). BOP 2018 "
+        f"row `{ICP_ROW}` (the kit's addition: the StablePose run's pose and its two "
+        "whole-object heads' poses each refined by the same ICP and model cloud as the "
+        "classical peers, the best fit kept, as PPF keeps the best of its five refined "
+        "hypotheses). BOP 2018 "
         "SiSo: correct if ADI < 0.1 x diameter, or e_VSD < 0.3 with delta 15 mm, tau 20 mm. "
         f"The classical peers run on {n_classical} of them "
         + ("(all)." if n_classical == n_targets else "(a seeded random subset).")
-        + " Times are wall clock per object on this machine (the learned methods' include "
-        "cropping, patch extraction, group sampling and their share of one network pass per "
-        "frame; the classical ones exclude their per-object training). The paper's numbers "
+        + " Times are wall clock per object on this machine (every method's include cropping "
+        "the object's points and normals from the depth; the learned methods' also patch "
+        "extraction, group sampling and their share of one network pass per frame; the "
+        "classical ones exclude their per-object training). The paper's numbers "
         "are on T-LESS (real Primesense depth, Pix2Pose detections, GPU), so they are a "
         "target for the trends, not for the values.",
         "",
@@ -1038,6 +1068,11 @@ def _report(profile, data, seed, command, tables, summaries, figures, config, n_
         lines.append(f"| `{name}` | " + " | ".join(_fmt(r.get(k, 0.0), 2) for k in (
             "stable groups", "context fallback", "object fallback")) + " | "
             + _fmt(summaries[name]["failed"], 2) + " |")
+    if summaries.get(ICP_ROW, {}).get("refined_from"):
+        starts = summaries[ICP_ROW]["refined_from"]
+        lines += ["", f"`{ICP_ROW}`: the best ICP fit started from " + ", ".join(
+            f"{_ICP_START_NAMES[k]} for {_fmt(v, 2)}" for k, v in starts.items())
+            + " of the targets."]
     lines += ["", "## Figures", ""]
     captions = {
         "recall curves": "Recall against the threshold: ADI threshold as a fraction of the "
@@ -1066,7 +1101,7 @@ def _report(profile, data, seed, command, tables, summaries, figures, config, n_
     lines += [
         "## Reading it",
         "",
-        _reading(profile, summaries, n_targets, patch_table),
+        _reading(profile, summaries, n_targets, patch_table, on_peer_targets),
         "",
         "## Time per stage of this call (s)",
         "",
@@ -1078,8 +1113,10 @@ def _report(profile, data, seed, command, tables, summaries, figures, config, n_
     return "\n".join(lines)
 
 
-def _reading(profile: str, summaries: dict, n_targets: int, patch_table: list[dict]) -> str:
-    """What the numbers can and cannot show, written from the measured values."""
+def _reading(profile: str, summaries: dict, n_targets: int, patch_table: list[dict],
+             on_peer_targets: dict) -> str:
+    """What the numbers can and cannot show, written from the measured values;
+    ``on_peer_targets``: summaries of the non-classical rows on the classical peers' targets."""
     text = []
     if profile == "tiny":
         text.append(
@@ -1105,6 +1142,16 @@ def _reading(profile: str, summaries: dict, n_targets: int, patch_table: list[di
             f"ADI forgives a wrong pose whose surface lies near the right one: StablePose's "
             f"AR_MSSD (symmetry-aware maximum distance, BOP 2019) is {full['ar_mssd']:.3f} "
             f"beside its ADI recall of {full['adi']:.3f}; look at the overlays.")
+    mine = ICP_ROW if ICP_ROW in on_peer_targets else "stablepose"
+    if mine in on_peer_targets:
+        ours = on_peer_targets[mine]
+        peers = [n for n in summaries if n in CLASSICAL]
+        text.append(
+            f"On the {ours['n_targets']} targets the classical peers ran on, `{mine}` reaches "
+            f"ADI recall {ours['adi']:.3f} at {ours['seconds']:.3f} s an object; "
+            + "; ".join(f"`{p}` {summaries[p]['adi']:.3f} at {summaries[p]['seconds']:.3f} s "
+                        f"({summaries[p]['seconds'] / ours['seconds']:.1f}x that time)"
+                        for p in peers) + ".")
     for kind in PATCH_CONSTRAINED:
         picked = [r for r in patch_table if r["kind"] == kind and r["method"] == "stablepose"]
         if picked:

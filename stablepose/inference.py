@@ -28,13 +28,18 @@ import numpy as np
 from stablepose import geometry
 
 __all__ = ["reconcile_symmetric", "average_poses", "pose_from_axis", "average_axes",
-           "PoseEstimate", "StablePoseEstimator", "estimate_pose", "STATUS_OK", "ROUTE_NAMES"]
+           "PoseEstimate", "StablePoseEstimator", "estimate_pose", "STATUS_OK", "ROUTE_NAMES",
+           "ICP_HYPOTHESES"]
 
 STATUS_OK = "ok"
 """``PoseEstimate.status`` of a pose that was estimated; anything else says why not."""
 
 ROUTE_NAMES = ("stable groups", "context fallback", "object fallback")
 """``PoseEstimate.route`` by the network's route index (ROUTE_GROUP, _CONTEXT, _OBJECT)."""
+
+ICP_HYPOTHESES = ("route", "object", "context")
+"""The poses ICP refines, best fit kept: the route's pose, then the whole-object heads'
+(``PoseEstimate.head_poses``); a head's pose that is the route's (a fallback) is refined once."""
 
 
 def _check_poses(poses, name: str = "poses") -> np.ndarray:
@@ -163,6 +168,12 @@ class PoseEstimate:
         n_patches: patches extracted from the crop (0 for the PointNet++ baseline, which
             extracts none).
         refined: whether ICP refined the pose.
+        head_poses: the whole-object heads' poses (4, 4), model-to-camera, metres, by head:
+            ``"object"`` always, ``"context"`` when the object has two or more patches (its
+            context is defined). With ICP they are refined beside ``T_m2c``
+            (:data:`ICP_HYPOTHESES`).
+        refined_from: with ICP, the hypothesis whose refinement fitted best and became
+            ``T_m2c``: ``"route"`` (the pose of ``route``), ``"object"`` or ``"context"``.
         timings: seconds per stage: "crop", "patches", "groups", "network", "average", "icp".
         patch_poses: (P, 4, 4) the patch head's pose of each patch the network saw
             (hypothesis 0; model-to-camera, metres). P is at most ``n_patches`` (the
@@ -183,6 +194,8 @@ class PoseEstimate:
     group_weights: np.ndarray = field(default_factory=lambda: np.zeros(0))
     n_patches: int = 0
     refined: bool = False
+    head_poses: dict = field(default_factory=dict)
+    refined_from: str = ""
     timings: dict = field(default_factory=dict)
     patch_poses: np.ndarray = field(default_factory=lambda: np.zeros((0, 4, 4)))
     patch_kinds: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype="<U8"))
@@ -335,6 +348,14 @@ class StablePoseEstimator:
         def axis_pose(point, direction) -> np.ndarray:
             return pose_from_axis(point, direction, prepared.axis_point, prepared.axis_dir)
 
+        def head_pose(head: str) -> np.ndarray:
+            if continuous:
+                return axis_pose(getattr(out, f"{head}_axis_point")[b].double().numpy(),
+                                 getattr(out, f"{head}_axis_dir")[b].double().numpy())
+            return pose(getattr(out, f"{head}_quat")[b, 0], getattr(out, f"{head}_t")[b, 0])
+
+        heads = ("object", "context") if bool(out.has_context[b]) else ("object",)
+        head_poses = {head: head_pose(head) for head in heads}
         group_poses, weights = np.zeros((0, 4, 4)), np.zeros(0)
         if route == ROUTE_GROUP:
             G = int(batch.group_mask[b].sum())
@@ -351,14 +372,9 @@ class StablePoseEstimator:
                                         for g in range(G)])
                 T = average_poses(group_poses, weights, prepared.symmetries)
         else:
-            head = "context" if route == ROUTE_CONTEXT else "object"
-            if continuous:
-                T = axis_pose(getattr(out, f"{head}_axis_point")[b].double().numpy(),
-                              getattr(out, f"{head}_axis_dir")[b].double().numpy())
-            else:
-                T = pose(getattr(out, f"{head}_quat")[b, 0], getattr(out, f"{head}_t")[b, 0])
+            T = head_poses["context" if route == ROUTE_CONTEXT else "object"]
         return PoseEstimate(T, STATUS_OK, ROUTE_NAMES[route], group_poses, weights, n_patches,
-                            **self._patch_predictions(out, b, prepared))
+                            head_poses=head_poses, **self._patch_predictions(out, b, prepared))
 
     def _patch_predictions(self, out, b: int, prepared) -> dict:
         """The ``patch_*`` fields of :class:`PoseEstimate` for batch row ``b``."""
@@ -376,15 +392,23 @@ class StablePoseEstimator:
                     patch_dirs=np.array(prepared.patch_dir, np.float64))
 
     def _refine(self, estimate: PoseEstimate, sample, req: dict) -> PoseEstimate:
-        from stablepose.refine import refine_icp
+        """ICP from each of :data:`ICP_HYPOTHESES` on the same crop; the best fit (the lower
+        RMSE on a tie) becomes the pose, as the PPF baseline keeps the best of its votes."""
+        from stablepose.refine import IcpScene
 
         if req.get("model_points") is None:
             raise ValueError("model_points: ICP refinement needs the object's model points")
-        points, normals = sample.valid_points()
-        estimate.T_m2c, _, _ = refine_icp(estimate.T_m2c, points, normals, req["model_points"],
-                                          req.get("model_normals"),
-                                          diameter=req["object_info"].get("diameter"))
-        estimate.refined = True
+        starts = {}
+        for name in ICP_HYPOTHESES:
+            T = estimate.T_m2c if name == "route" else estimate.head_poses.get(name)
+            if T is not None and not any(np.array_equal(T, other) for other in starts.values()):
+                starts[name] = T
+        scene = IcpScene(*sample.valid_points())
+        fits = {name: scene.refine(T, req["model_points"], req.get("model_normals"),
+                                   diameter=req["object_info"].get("diameter"))
+                for name, T in starts.items()}
+        best = max(fits, key=lambda name: (fits[name][1], -fits[name][2]))
+        estimate.T_m2c, estimate.refined, estimate.refined_from = fits[best][0], True, best
         return estimate
 
 

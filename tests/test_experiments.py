@@ -11,6 +11,7 @@ import pytest
 from stablepose import cli, experiments
 from stablepose.data.symmetry import symmetry_transforms
 from stablepose.geometry import make_transform, random_rotation, rotation_about_axis
+from stablepose.inference import ICP_HYPOTHESES
 
 VARIANTS = ["stablepose", "no_patch_pose", "two_patch"]
 
@@ -196,6 +197,8 @@ def test_icp_row_refines_the_stablepose_run(reproduced):
     for r in refined:
         p = plain[(r["scene_id"], r["im_id"], r["gt_index"])]
         assert r["route"] == p["route"] and r["status"] == p["status"]
+        assert p["refined_from"] == "" and (r["refined_from"] in ICP_HYPOTHESES
+                                           or not r["pose"])
         if r["pose"]:
             moved += not np.allclose(np.array(r["pose"].split(), float),
                                      np.array(p["pose"].split(), float), atol=1e-6)

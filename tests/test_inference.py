@@ -124,7 +124,28 @@ def test_estimate_pose_with_icp(estimator, test_frames):
     obj_id = next(inst.obj_id for inst in frames[0].instances if inst.mask_visib.sum() > 300)
     est = estimator.estimate(**req, model_points=ds.model_points(obj_id, 500, 0), icp=True)
     assert est.ok and est.refined and "icp" in est.timings
+    assert est.refined_from in inference.ICP_HYPOTHESES and "object" in est.head_poses
     geometry.check_rigid(est.T_m2c)
+
+
+def test_icp_keeps_the_best_fitting_hypothesis(estimator, test_frames):
+    """A route pose 20 cm off and an object-head pose at the truth: ICP refines both and the
+    truth's refinement, which explains the crop, becomes the pose."""
+    ds, frames = test_frames
+    frame = frames[0]
+    inst = next(i for i in frame.instances if i.mask_visib.sum() > 300)
+    req = dict(depth=frame.depth, camera=frame.camera, mask=inst.mask_visib,
+               object_info=ds.models_info[inst.obj_id],
+               model_points=ds.model_points(inst.obj_id, 500, 0))
+    sample, status = estimator._observe(req)
+    assert status == inference.STATUS_OK
+    far = inst.T_m2c.copy()
+    far[:3, 3] += [0.2, 0.0, 0.0]
+    est = estimator._refine(inference.PoseEstimate(far, inference.STATUS_OK, "stable groups",
+                                                   head_poses={"object": inst.T_m2c}),
+                            sample, req)
+    assert est.refined_from == "object"
+    assert np.linalg.norm(est.T_m2c[:3, 3] - inst.T_m2c[:3, 3]) < 0.005
 
 
 def test_bad_observations_give_a_status_not_an_exception(estimator, test_frames):
