@@ -145,11 +145,15 @@ CLASSICAL: dict[str, dict] = {
 """Classical depth-only peers (stablepose.baselines) and the paper's numbers where it has them."""
 
 ICP_ROW, ICP_LABEL = "stablepose_icp", "StablePose + ICP (kit; not in the paper)"
-_ICP_START_NAMES = {"route": "the route's pose", "object": "the object head's",
-                    "context": "the context head's"}
 """The main table's extra row: the ``stablepose`` run with every pose refined by the kit's ICP
 against the classical peers' model cloud, so that it can be set against PPF + ICP and FPFH +
 RANSAC + ICP on equal terms (the paper reports StablePose without refinement)."""
+
+_ICP_START_NAMES = {"route": "the route's pose", "object": "the object head's",
+                    "context": "the context head's",
+                    **{name: f"the route's pose half-turned about principal axis {name[-1]}"
+                       for name in ICP_HYPOTHESES if name.startswith("half turn")}}
+"""How the report names each of :data:`stablepose.inference.ICP_HYPOTHESES`."""
 
 PAPER_SECONDS = {"stablepose": 0.4, "pointnet2": 0.4}
 """The paper's inference time per object (T-LESS table), seconds."""
@@ -607,6 +611,12 @@ def _icp_settings() -> dict:
                 converged=refine.CONVERGED, classical_points=CLASSICAL_POINTS)
 
 
+def _icp_row_settings() -> dict:
+    """What the ``stablepose_icp`` rows depend on besides their run: the ICP settings and the
+    poses ICP starts from."""
+    return dict(_icp_settings(), icp_hypotheses=list(ICP_HYPOTHESES))
+
+
 def _settings_path(csv_path: Path) -> Path:
     return csv_path.with_suffix(".settings.json")
 
@@ -786,7 +796,7 @@ def reproduce(profile: str = "tiny", out_dir="reproduce", data=None, seed: int =
     if "stablepose" in names:
         tic = time.perf_counter()
         run, cache = out / "runs" / "stablepose", out / "targets" / f"{ICP_ROW}.csv"
-        settings = dict(icp_settings, icp_hypotheses=list(ICP_HYPOTHESES))
+        settings = _icp_row_settings()
         rows[ICP_ROW] = _cached_rows(cache, run / "last.pt", settings=settings)
         if rows[ICP_ROW] is None:
             rows[ICP_ROW] = evaluate_run(run, dataset, targets, ICP_ROW, seed, progress,
@@ -806,11 +816,12 @@ def reproduce(profile: str = "tiny", out_dir="reproduce", data=None, seed: int =
         timings[f"evaluate {name}"] = time.perf_counter() - tic
 
     summaries = {name: summarize(r) for name, r in rows.items()}
-    # The other rows on the classical peers' targets only, to compare like with like.
+    # StablePose's best row on the classical peers' targets only, to compare like with like.
     peer_keys = {(t.scene_id, t.im_id, t.gt_index) for t in classical_targets}
-    on_peer_targets = {name: summarize([r for r in rows[name] if (
-        r["scene_id"], r["im_id"], r["gt_index"]) in peer_keys])
-        for name in rows if name not in peers} if peers and peer_keys else {}
+    mine = ICP_ROW if ICP_ROW in rows else "stablepose"
+    on_peer_targets = {mine: summarize([r for r in rows[mine] if (
+        r["scene_id"], r["im_id"], r["gt_index"]) in peer_keys])} \
+        if peers and peer_keys and mine in rows else {}
     tables = _tables(names, peers, summaries)
     patch_table = per_dof_patch_table([p for n in patch_rows for p in patch_rows[n]])
     figures = _figures(out, rows, patch_rows, patch_table, dataset, known)
@@ -1035,10 +1046,11 @@ def _report(profile, data, seed, command, tables, summaries, figures, config, n_
         f"Test targets: the {n_targets} instances of the test split at least 10 % visible; "
         "detections are the ground-truth visible masks (every method gets the same perfect "
         "segmentation), one estimate per target, no ICP for the learned methods except the "
-        f"row `{ICP_ROW}` (the kit's addition: the StablePose run's pose and its two "
-        "whole-object heads' poses each refined by the same ICP and model cloud as the "
-        "classical peers, the best fit kept, as PPF keeps the best of its five refined "
-        "hypotheses). BOP 2018 "
+        f"row `{ICP_ROW}` (the kit's addition: the StablePose run's pose and, where they "
+        "differ from it, its whole-object heads' poses, on the object fallback also that pose "
+        "turned half a turn about each principal axis of the model, each refined by the same "
+        "ICP and model cloud as the classical peers, the best fit kept, as PPF keeps the best "
+        "of its five refined hypotheses). BOP 2018 "
         "SiSo: correct if ADI < 0.1 x diameter, or e_VSD < 0.3 with delta 15 mm, tau 20 mm. "
         f"The classical peers run on {n_classical} of them "
         + ("(all)." if n_classical == n_targets else "(a seeded random subset).")
@@ -1116,7 +1128,8 @@ def _report(profile, data, seed, command, tables, summaries, figures, config, n_
 def _reading(profile: str, summaries: dict, n_targets: int, patch_table: list[dict],
              on_peer_targets: dict) -> str:
     """What the numbers can and cannot show, written from the measured values;
-    ``on_peer_targets``: summaries of the non-classical rows on the classical peers' targets."""
+    ``on_peer_targets``: the summary of StablePose's best row (with ICP if run) on the
+    classical peers' targets, by row name, or empty."""
     text = []
     if profile == "tiny":
         text.append(
@@ -1142,9 +1155,7 @@ def _reading(profile: str, summaries: dict, n_targets: int, patch_table: list[di
             f"ADI forgives a wrong pose whose surface lies near the right one: StablePose's "
             f"AR_MSSD (symmetry-aware maximum distance, BOP 2019) is {full['ar_mssd']:.3f} "
             f"beside its ADI recall of {full['adi']:.3f}; look at the overlays.")
-    mine = ICP_ROW if ICP_ROW in on_peer_targets else "stablepose"
-    if mine in on_peer_targets:
-        ours = on_peer_targets[mine]
+    for mine, ours in on_peer_targets.items():
         peers = [n for n in summaries if n in CLASSICAL]
         text.append(
             f"On the {ours['n_targets']} targets the classical peers ran on, `{mine}` reaches "

@@ -15,12 +15,13 @@ Three details matter for a partial view of a complete model:
   far away but averages over wrong neighbours, a narrow one is precise but only once close.
   The default runs four stages at 0.3, 0.15, 0.05 and 0.025 x the object diameter (3 cm,
   1.5 cm, 5 mm, 2.5 mm for a 10 cm part), each starting from the last. The widest stage sets
-  the basin. Chosen on the 406 validation crops of the `cpu` StablePose run (initial ADI recall
-  0.685): after ICP 0.847 with stages (0.1, 0.05, 0.025), 0.911 with a 0.2 stage in front, 0.946
-  with these four, and 0.938 with a 0.4 stage added in front of them. The coarse stages minimise
-  point-to-point distances (a closed-form step that is always well posed); the last one uses
-  ``method``, point-to-plane by default, which reached 0.02-0.06 deg and 0.02 mm on clean
-  crops (hex nut, L bracket) where point-to-point stopped at 0.3-1.8 deg and 0.1-0.5 mm.
+  the basin. Chosen on the 406 validation crops of the previous `cpu` StablePose run (initial
+  ADI recall 0.685): after ICP 0.847 with stages (0.1, 0.05, 0.025), 0.911 with a 0.2 stage in
+  front, 0.946 with these four, and 0.938 with a 0.4 stage added in front of them. The coarse
+  stages minimise point-to-point distances (a closed-form step that is always well posed); the
+  last one uses ``method``, point-to-plane by default, which reached 0.02-0.06 deg and 0.02 mm
+  on clean crops (hex nut, L bracket) where point-to-point stopped at 0.3-1.8 deg and
+  0.1-0.5 mm.
 - **Sliding directions.** Point-to-plane's 6x6 normal equations are singular along motions
   that slide the visible surface over itself (along and about a cylinder's axis, within a
   plane): the *slippable motions* of Gelfand et al. 2003 that StablePose's stability score
@@ -29,19 +30,19 @@ Three details matter for a partial view of a complete model:
   D-shaft 4/10). So a point-to-plane step that moves any model point farther than the
   correspondence distance is replaced by the point-to-point step (then 0 of 10 failed on
   each of those parts).
-- **Trees built once.** A k-d tree of a full-resolution crop (median 8 700 points on the
-  `cpu` run's 406 validation crops, against 500 model points) costs about as much as ten
+- **Trees built once.** A k-d tree of a full-resolution crop (median 8 700 points on the `cpu`
+  run's 406 validation crops, against 500 model points) costs about as much as ten
   nearest-neighbour queries of the model; Open3D's ``registration_icp`` builds one at every
   call, and back-face culling needs a call every few iterations. :class:`IcpScene` builds the
-  crop's trees once and serves every ICP run and fit score on it (PPF refines five
-  hypotheses per crop, StablePose three). The coarse stages search at most
-  ``MAX_SCENE_POINTS`` scene points (an even stride through the crop's pixels) and align at
-  most ``COARSE_MODEL_POINTS`` model points; the last stage and the fitness use every point,
-  which keeps the precision. A stage ends after ``iterations`` or once an iteration moves no
-  model point more than ``CONVERGED`` x the diameter. On the 300 test crops the `cpu` run
-  shares with the classical peers, starting from its StablePose poses (same machine and
-  load): ADI recall after ICP 0.947 at 52 ms an object with ``registration_icp`` (30
-  iterations a stage), 0.950 at 23 ms this way; on the 406 validation crops 0.931 at 54 ms
+  crop's trees once and serves every ICP run and fit score on it (PPF refines five hypotheses
+  per crop, StablePose up to three, or six on its object fallback). The coarse stages search
+  at most ``MAX_SCENE_POINTS`` scene points (an even stride through the crop's pixels) and
+  align at most ``COARSE_MODEL_POINTS`` model points; the last stage and the fitness use every
+  point, which keeps the precision. A stage ends after ``iterations`` or once an iteration
+  moves no aligned model point more than ``CONVERGED`` x the diameter. On the 300 test crops
+  the `cpu` run shares with the classical peers, starting from its StablePose poses (same
+  machine and load): ADI recall after ICP 0.947 at 52 ms an object with ``registration_icp``
+  (30 iterations a stage), 0.950 at 23 ms this way; on the 406 validation crops 0.931 at 54 ms
   and 0.924 at 28 ms. Looser settings cost recall there: ``CONVERGED`` 3e-3 0.909, 100 coarse
   model points 0.911, 20 iterations a stage 0.914.
 - **Back-face culling.** The camera sees one side of the object. Model points whose normals
@@ -96,7 +97,7 @@ CULL_EVERY = 5
 #: A stage ends once an iteration moves no model point more than this fraction of the diameter.
 CONVERGED = 1e-3
 
-#: ICP error metrics ``refine_icp`` accepts.
+#: ICP error metrics ``IcpScene.refine`` accepts.
 METHODS = ("point_to_plane", "point_to_point")
 
 _REG = o3d.pipelines.registration
@@ -236,7 +237,7 @@ class IcpScene:
     """An object crop made ready for ICP: its points, normals and k-d trees, built once.
 
     Every ICP run and fit score on the crop shares the trees (see the module docstring): a
-    PPF crop refines five hypotheses, and a tree costs more than ten ICP iterations.
+    PPF crop refines five hypotheses, and a tree costs about ten nearest-neighbour queries.
 
     Args:
         points: (N, 3) float, metres, camera frame: the object's observed points.
@@ -248,11 +249,15 @@ class IcpScene:
 
     def __init__(self, points, normals=None):
         self.points, self.normals = check_cloud(points, normals, "scene")
-        self._tree = _NearestScenePoint(self.points)
-        self._cloud = _cloud(self.points, self.normals)
-        keep = _even_stride(len(self.points), MAX_SCENE_POINTS)
-        self._coarse_tree = _NearestScenePoint(self.points[keep])
-        self._coarse_cloud = _cloud(self.points[keep])
+        with open3d_quiet_serial():
+            self._tree = _NearestScenePoint(self.points)
+            self._cloud = _cloud(self.points, self.normals)
+            if len(self.points) <= MAX_SCENE_POINTS:
+                self._coarse_tree, self._coarse_cloud = self._tree, self._cloud
+            else:
+                keep = _even_stride(len(self.points), MAX_SCENE_POINTS)
+                self._coarse_tree = _NearestScenePoint(self.points[keep])
+                self._coarse_cloud = _cloud(self.points[keep])
 
     def fit(self, T, model_points, model_normals=None,
             max_correspondence: float = 0.0025) -> tuple[float, float]:
@@ -272,7 +277,8 @@ class IcpScene:
         T = check_pose(T, "T")
         model, normals = check_cloud(model_points, model_normals, "model")
         distance = positive(max_correspondence, "max_correspondence")
-        gaps, _ = self._tree.query(_moved(T, _facing(T, model, normals)))
+        with open3d_quiet_serial():
+            gaps, _ = self._tree.query(_moved(T, _facing(T, model, normals)))
         inliers = gaps[gaps <= distance]
         if len(inliers) == 0:
             return 0.0, 0.0
@@ -291,7 +297,8 @@ class IcpScene:
             max_correspondence: the stages' correspondence distances in metres, coarse to
                 fine (a number for one stage); None means ``ICP_STAGES`` x ``diameter``.
             iterations: the most ICP iterations per stage; a stage also ends once an
-                iteration moves no model point more than ``CONVERGED`` x ``diameter``.
+                iteration moves none of the model points it aligns more than
+                ``CONVERGED`` x ``diameter``.
             method: error metric of the last stage (the coarse ones are point-to-point):
                 ``"point_to_plane"`` (needs the scene normals) or ``"point_to_point"``.
             diameter: object diameter in metres; None computes it from ``model_points``
@@ -305,7 +312,7 @@ class IcpScene:
         Raises:
             ValueError: on malformed poses, clouds, distances, iterations or method.
         """
-        T = check_pose(T_init, "T_init")
+        T = check_pose(T_init, "T_init").copy()
         _check_method(method, self.normals)
         if isinstance(iterations, bool) or not isinstance(iterations, (int, np.integer)) \
                 or iterations < 1:
@@ -355,8 +362,9 @@ def evaluate_fit(T, scene_points, model_points, model_normals=None,
     return IcpScene(scene_points).fit(T, model_points, model_normals, max_correspondence)
 
 
-def refine_icp(T_init, scene_points, scene_normals, model_points, model_normals=None,
-               **options) -> tuple[np.ndarray, float, float]:
+def refine_icp(T_init, scene_points, scene_normals, model_points, model_normals=None, *,
+               max_correspondence=None, iterations: int = 30, method: str = "point_to_plane",
+               diameter: float | None = None) -> tuple[np.ndarray, float, float]:
     """:meth:`IcpScene.refine` of one pose on a crop; to refine several poses on the same
     crop, build one :class:`IcpScene` and call its ``refine`` for each.
 
@@ -365,11 +373,11 @@ def refine_icp(T_init, scene_points, scene_normals, model_points, model_normals=
         scene_points, scene_normals: (N, 3) the crop's points (metres, camera frame) and
             normals (or None for ``method="point_to_point"``).
         model_points, model_normals: (M, 3) model points (metres) and outward normals.
-        options: ``max_correspondence``, ``iterations``, ``method``, ``diameter`` of
-            :meth:`IcpScene.refine`.
+        max_correspondence, iterations, method, diameter: as for :meth:`IcpScene.refine`.
 
     Returns:
         ``(T (4, 4), fitness, rmse)``.
     """
-    return IcpScene(scene_points, scene_normals).refine(T_init, model_points, model_normals,
-                                                        **options)
+    return IcpScene(scene_points, scene_normals).refine(
+        T_init, model_points, model_normals, max_correspondence=max_correspondence,
+        iterations=iterations, method=method, diameter=diameter)

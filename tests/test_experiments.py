@@ -283,13 +283,16 @@ def test_icp_rows_made_with_other_icp_settings_are_evaluated_again(reproduced, t
 
     out, _, _ = reproduced
     shutil.copytree(out / "targets", tmp_path / "targets")
-    cached = experiments._cached_rows(tmp_path / "targets" / "ppf.csv", None,
-                                      settings=experiments._icp_settings())
-    assert cached is not None and len(cached) == 3
+    settings = {"ppf": experiments._icp_settings, experiments.ICP_ROW:
+                experiments._icp_row_settings}
+    for name, made_with in settings.items():
+        cached = experiments._cached_rows(tmp_path / "targets" / f"{name}.csv", None,
+                                          settings=made_with())
+        assert cached, name          # valid before the change: the test can fail
     monkeypatch.setattr(refine, "ICP_STAGES", (0.1, 0.05, 0.025))
-    for name in ("ppf", experiments.ICP_ROW):
+    for name, made_with in settings.items():
         assert experiments._cached_rows(tmp_path / "targets" / f"{name}.csv", None,
-                                        settings=experiments._icp_settings()) is None
+                                        settings=made_with()) is None
     (tmp_path / "targets" / "ppf.settings.json").unlink()  # a cache from before the settings
     monkeypatch.undo()
     assert experiments._cached_rows(tmp_path / "targets" / "ppf.csv", None,
