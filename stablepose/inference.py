@@ -28,8 +28,8 @@ import numpy as np
 from stablepose import geometry
 
 __all__ = ["reconcile_symmetric", "average_poses", "pose_from_axis", "average_axes",
-           "PoseEstimate", "StablePoseEstimator", "estimate_pose", "STATUS_OK", "ROUTE_NAMES",
-           "ICP_HYPOTHESES"]
+           "half_turns", "PoseEstimate", "StablePoseEstimator", "estimate_pose", "STATUS_OK",
+           "ROUTE_NAMES", "ICP_HYPOTHESES"]
 
 STATUS_OK = "ok"
 """``PoseEstimate.status`` of a pose that was estimated; anything else says why not."""
@@ -37,9 +37,11 @@ STATUS_OK = "ok"
 ROUTE_NAMES = ("stable groups", "context fallback", "object fallback")
 """``PoseEstimate.route`` by the network's route index (ROUTE_GROUP, _CONTEXT, _OBJECT)."""
 
-ICP_HYPOTHESES = ("route", "object", "context")
-"""The poses ICP refines, best fit kept: the route's pose, then the whole-object heads'
-(``PoseEstimate.head_poses``); a head's pose that is the route's (a fallback) is refined once."""
+ICP_HYPOTHESES = ("route", "object", "context", "half turn 1", "half turn 2", "half turn 3")
+"""The poses ICP refines, best fit kept: the route's pose, the whole-object heads'
+(``PoseEstimate.head_poses``; a head's pose that is the route's, on a fallback, is refined
+once) and, on the object fallback only, the route's pose turned half a turn about each of the
+model's principal axes (:func:`half_turns`)."""
 
 
 def _check_poses(poses, name: str = "poses") -> np.ndarray:
@@ -155,6 +157,34 @@ def average_axes(points, directions, weights, reference_point) -> tuple[np.ndarr
     return (w[:, None] * nearest).sum(axis=0) / w.sum(), direction
 
 
+def half_turns(T, model_points) -> np.ndarray:
+    """``T`` turned half a turn about each principal axis of the model, through its centroid.
+
+    A rotation learned from little evidence (the object fallback: fewer than three patches)
+    is often wrong by such a flip of an elongated or flat part, and ICP cannot undo a half
+    turn from within its basin. Principal axes in order of decreasing spread.
+
+    Args:
+        T: (4, 4) model-to-camera pose, metres.
+        model_points: (M, 3) model-frame points, metres, M >= 3.
+
+    Returns:
+        (3, 4, 4): ``T @ F_k`` with ``F_k`` the half turn about axis k through the centroid.
+    """
+    T = geometry.check_pose(T, "T")
+    points = np.asarray(model_points, dtype=np.float64)
+    if points.ndim != 2 or points.shape[1] != 3 or len(points) < 3:
+        raise ValueError(f"model_points: expected shape (M, 3) with M >= 3, found "
+                         f"{points.shape}")
+    centroid = points.mean(axis=0)
+    axes = np.linalg.eigh(np.cov((points - centroid).T))[1][:, ::-1]
+    flips = []
+    for k in range(3):
+        R = geometry.rotation_about_axis(axes[:, k], np.pi)
+        flips.append(T @ geometry.make_transform(R, centroid - R @ centroid))
+    return np.stack(flips)
+
+
 @dataclass
 class PoseEstimate:
     """The result of :func:`estimate_pose` for one object.
@@ -173,7 +203,7 @@ class PoseEstimate:
             context is defined). With ICP they are refined beside ``T_m2c``
             (:data:`ICP_HYPOTHESES`).
         refined_from: with ICP, the hypothesis whose refinement fitted best and became
-            ``T_m2c``: ``"route"`` (the pose of ``route``), ``"object"`` or ``"context"``.
+            ``T_m2c``, one of :data:`ICP_HYPOTHESES` (``"route"``: the pose of ``route``).
         timings: seconds per stage: "crop", "patches", "groups", "network", "average", "icp".
         patch_poses: (P, 4, 4) the patch head's pose of each patch the network saw
             (hypothesis 0; model-to-camera, metres). P is at most ``n_patches`` (the
@@ -398,9 +428,13 @@ class StablePoseEstimator:
 
         if req.get("model_points") is None:
             raise ValueError("model_points: ICP refinement needs the object's model points")
+        candidates = {"route": estimate.T_m2c, **estimate.head_poses}
+        if estimate.route == "object fallback":
+            turned = half_turns(estimate.T_m2c, req["model_points"])
+            candidates.update(zip(ICP_HYPOTHESES[3:], turned, strict=True))
         starts = {}
         for name in ICP_HYPOTHESES:
-            T = estimate.T_m2c if name == "route" else estimate.head_poses.get(name)
+            T = candidates.get(name)
             if T is not None and not any(np.array_equal(T, other) for other in starts.values()):
                 starts[name] = T
         scene = IcpScene(*sample.valid_points())

@@ -148,6 +148,47 @@ def test_icp_keeps_the_best_fitting_hypothesis(estimator, test_frames):
     assert np.linalg.norm(est.T_m2c[:3, 3] - inst.T_m2c[:3, 3]) < 0.005
 
 
+def test_half_turns_flip_about_the_principal_axes_through_the_centroid():
+    rng = np.random.default_rng(0)
+    points = rng.normal(size=(400, 3)) * [0.05, 0.02, 0.005] + [0.01, 0.0, 0.02]
+    T = geometry.make_transform(geometry.random_rotation(rng), [0.0, 0.1, 0.6])
+    turned = inference.half_turns(T, points)
+    centroid = points.mean(axis=0)
+    for k, T_k in enumerate(turned):
+        geometry.check_rigid(T_k)
+        assert np.degrees(geometry.rotation_angle(T[:3, :3], T_k[:3, :3])) == pytest.approx(180)
+        # the centroid stays where T puts it; the k-th principal axis maps as under T
+        assert_close(geometry.apply(T_k, centroid), geometry.apply(T, centroid), atol=1e-12,
+                     what="centroid")
+        axis = np.eye(3)[k]           # the points' spreads are ordered x > y > z
+        moved = geometry.rotate(geometry.invert(T)[:3, :3] @ T_k[:3, :3], axis)
+        assert abs(moved @ axis) > 0.99
+        assert_close(geometry.compose(T_k, geometry.invert(T), T_k), T, atol=1e-9,
+                     what="two half turns are none")
+    with pytest.raises(ValueError, match="model_points"):
+        inference.half_turns(T, points[:2])
+
+
+def test_icp_on_the_object_fallback_tries_the_half_turns(estimator, test_frames):
+    """An object-fallback pose turned half a turn from the truth: a half-turned start is the
+    truth again, and its refinement wins."""
+    ds, frames = test_frames
+    frame = frames[0]
+    inst = next(i for i in frame.instances if i.mask_visib.sum() > 300
+                and ds.models_info[i.obj_id].get("symmetry_class", "none") == "none")
+    points = ds.model_points(inst.obj_id, 500, 0)
+    req = dict(depth=frame.depth, camera=frame.camera, mask=inst.mask_visib,
+               object_info=ds.models_info[inst.obj_id], model_points=points)
+    sample, _ = estimator._observe(req)
+    flipped = inference.half_turns(inst.T_m2c, points)[0]
+    est = estimator._refine(inference.PoseEstimate(flipped, inference.STATUS_OK,
+                                                   "object fallback",
+                                                   head_poses={"object": flipped}),
+                            sample, req)
+    assert est.refined_from == "half turn 1"
+    assert np.linalg.norm(est.T_m2c[:3, 3] - inst.T_m2c[:3, 3]) < 0.005
+
+
 def test_bad_observations_give_a_status_not_an_exception(estimator, test_frames):
     ds, frames = test_frames
     frame, inst = frames[0], frames[0].instances[0]
