@@ -1133,11 +1133,11 @@ def _reading(profile: str, summaries: dict, n_targets: int, patch_table: list[di
     text = []
     if profile == "tiny":
         text.append(
-            f"The tiny profile trains each network for seconds on about 25 object crops and "
-            f"tests on {n_targets} targets, so one target moves a recall by "
-            f"{1 / n_targets:.2f}: it checks that the pipeline runs end to end, it is far too "
-            f"small to show the paper's trends (full StablePose above every ablation and "
-            f"above PointNet++). Use `--profile cpu` or `paper` for those.")
+            f"The tiny profile trains the smallest network for seconds to minutes: it checks "
+            f"that the pipeline runs end to end, it is not meant to show the paper's trends "
+            f"(full StablePose above every ablation and above PointNet++); use `--profile cpu` "
+            f"or `paper` for those. One of the {n_targets} targets moves a recall by "
+            f"{1 / n_targets:.3f}.")
     full = summaries.get("stablepose")
     if full is not None:
         routes = full["routes"]
