@@ -344,13 +344,14 @@ class IcpScene:
                     moved_cloud = _cloud(moved)
                     delta = np.asarray(estimation.compute_transformation(moved_cloud, target,
                                                                          pairs))
-                    if estimation is not point_to_point \
-                            and _largest_motion(delta, moved) > distance:
+                    motion = _largest_motion(delta, moved)
+                    if estimation is not point_to_point and motion > distance:
                         # A sliding direction made the point-to-plane system (near) singular.
                         delta = np.asarray(point_to_point.compute_transformation(
                             moved_cloud, target, pairs))
+                        motion = _largest_motion(delta, moved)
                     T = delta @ T
-                    if _largest_motion(delta, moved) < CONVERGED * diameter:
+                    if motion < CONVERGED * diameter:
                         break
         fitness, rmse = self.fit(T, model, model_n, distances[-1])
         return T, fitness, rmse
