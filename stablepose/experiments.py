@@ -608,7 +608,8 @@ def _icp_settings() -> dict:
 
     return dict(icp_stages=list(refine.ICP_STAGES), max_scene_points=refine.MAX_SCENE_POINTS,
                 coarse_model_points=refine.COARSE_MODEL_POINTS, cull_every=refine.CULL_EVERY,
-                converged=refine.CONVERGED, classical_points=CLASSICAL_POINTS)
+                converged=refine.CONVERGED, screen_after=refine.SCREEN_AFTER,
+                screen_margin=refine.SCREEN_MARGIN, classical_points=CLASSICAL_POINTS)
 
 
 def _icp_row_settings() -> dict:

@@ -437,12 +437,11 @@ class StablePoseEstimator:
             T = candidates.get(name)
             if T is not None and not any(np.array_equal(T, other) for other in starts.values()):
                 starts[name] = T
-        scene = IcpScene(*sample.valid_points())
-        fits = {name: scene.refine(T, req["model_points"], req.get("model_normals"),
-                                   diameter=req["object_info"].get("diameter"))
-                for name, T in starts.items()}
-        best = max(fits, key=lambda name: (fits[name][1], -fits[name][2]))
-        estimate.T_m2c, estimate.refined, estimate.refined_from = fits[best][0], True, best
+        names = list(starts)
+        best, T, _, _ = IcpScene(*sample.valid_points()).refine_best(
+            [starts[name] for name in names], req["model_points"], req.get("model_normals"),
+            diameter=req["object_info"].get("diameter"))
+        estimate.T_m2c, estimate.refined, estimate.refined_from = T, True, names[best]
         return estimate
 
 

@@ -45,6 +45,17 @@ Three details matter for a partial view of a complete model:
   (30 iterations a stage), 0.950 at 23 ms this way; on the 406 validation crops 0.931 at 54 ms
   and 0.924 at 28 ms. Looser settings cost recall there: ``CONVERGED`` 3e-3 0.909, 100 coarse
   model points 0.911, 20 iterations a stage 0.914.
+- **Screening several starts.** A crop often has several candidate poses (PPF's five
+  best-voted, StablePose's route and head poses), and only the best fit is kept.
+  :meth:`IcpScene.refine_best` runs the two widest stages for every start, then scores each
+  by its fitness at the next stage's distance (0.05 x diameter); a start more than
+  ``SCREEN_MARGIN`` (0.05) below the best one's stops there. On the 406 validation crops of
+  the `cpu` StablePose run (1314 starts, 3.2 a crop): ADI recall after ICP 0.968 either way,
+  ICP time 44 -> 38-40 ms a crop (two runs in one process); on 160 of the same crops PPF's
+  five hypotheses: recall 0.969 either way, ICP 88 -> 64 ms a crop. Every margin from 0.02 to
+  0.2 kept the recall; screening after the widest stage alone lost it (0.963 at 0.05).
+  Also tried there and not kept: point-to-plane steps in the coarse stages (0.911) and
+  Anderson acceleration of the point-to-point steps (0.956, no fewer iterations).
 - **Back-face culling.** The camera sees one side of the object. Model points whose normals
   face away from the camera at the current pose cannot have a partner in the scene, yet on a
   thin part (an 8 mm plate) they lie within the correspondence distance of the front face
@@ -79,8 +90,8 @@ from stablepose.checks import positive
 from stablepose.geometry import check_pose
 
 __all__ = ["ICP_STAGES", "MAX_SCENE_POINTS", "COARSE_MODEL_POINTS", "CULL_EVERY", "CONVERGED",
-           "METHODS", "check_cloud", "cloud_diameter", "open3d_quiet_serial", "IcpScene",
-           "evaluate_fit", "refine_icp"]
+           "SCREEN_AFTER", "SCREEN_MARGIN", "METHODS", "check_cloud", "cloud_diameter",
+           "open3d_quiet_serial", "IcpScene", "evaluate_fit", "refine_icp"]
 
 #: Correspondence distances of the coarse-to-fine stages, as fractions of the diameter.
 ICP_STAGES = (0.3, 0.15, 0.05, 0.025)
@@ -96,6 +107,13 @@ CULL_EVERY = 5
 
 #: A stage ends once an iteration moves no model point more than this fraction of the diameter.
 CONVERGED = 1e-3
+
+#: ``IcpScene.refine_best`` runs this many of the widest stages for every starting pose ...
+SCREEN_AFTER = 2
+
+#: ... and continues only those whose fitness at the next stage's distance is at most this
+#: far below the best start's.
+SCREEN_MARGIN = 0.05
 
 #: ICP error metrics ``IcpScene.refine`` accepts.
 METHODS = ("point_to_plane", "point_to_point")
@@ -313,19 +331,78 @@ class IcpScene:
             ValueError: on malformed poses, clouds, distances, iterations or method.
         """
         T = check_pose(T_init, "T_init").copy()
+        model, model_n, diameter, distances = self._checked(
+            model_points, model_normals, max_correspondence, iterations, method, diameter)
+        T = self._stages(T, model, model_n, distances, range(len(distances)), iterations,
+                         method, diameter)
+        fitness, rmse = self.fit(T, model, model_n, distances[-1])
+        return T, fitness, rmse
+
+    def refine_best(self, starts, model_points, model_normals=None, *,
+                    iterations: int = 30, method: str = "point_to_plane",
+                    diameter: float | None = None) -> tuple[int, np.ndarray, float, float]:
+        """Refine several starting poses of the object and keep the best fit.
+
+        Every start runs the ``SCREEN_AFTER`` widest stages of ``ICP_STAGES``; only the starts
+        whose :meth:`fit` at the next stage's distance is within ``SCREEN_MARGIN`` of the best
+        one's run the finer stages (see the module docstring). The result is as if each
+        survivor had been given to :meth:`refine`.
+
+        Args:
+            starts: a sequence of (4, 4) starting poses ``T_m2c``, at least one.
+            model_points, model_normals, iterations, method, diameter: as for :meth:`refine`
+                (the stages are always ``ICP_STAGES`` x ``diameter``).
+
+        Returns:
+            ``(index, T (4, 4), fitness, rmse)``: the start whose refined pose fits best (the
+            higher fitness at the finest distance, then the lower RMSE, then the earlier
+            start) and that refined pose with its :meth:`fit`.
+
+        Raises:
+            ValueError: on no starts, or as :meth:`refine`.
+        """
+        starts = [check_pose(T, f"starts[{i}]").copy() for i, T in enumerate(starts)]
+        if not starts:
+            raise ValueError("starts: expected at least one starting pose, found none")
+        model, model_n, diameter, distances = self._checked(
+            model_points, model_normals, None, iterations, method, diameter)
+        wide = range(SCREEN_AFTER)
+        poses = [self._stages(T, model, model_n, distances, wide, iterations, method, diameter)
+                 for T in starts]
+        survivors = list(range(len(starts)))
+        if len(starts) > 1:
+            reach = [self.fit(T, model, model_n, distances[SCREEN_AFTER])[0] for T in poses]
+            survivors = [i for i in survivors if reach[i] >= max(reach) - SCREEN_MARGIN]
+        fine = range(SCREEN_AFTER, len(distances))
+        fits = {}
+        for i in survivors:
+            T = self._stages(poses[i], model, model_n, distances, fine, iterations, method,
+                             diameter)
+            fits[i] = (T, *self.fit(T, model, model_n, distances[-1]))
+        best = max(survivors, key=lambda i: (fits[i][1], -fits[i][2]))
+        return best, *fits[best]
+
+    def _checked(self, model_points, model_normals, max_correspondence, iterations, method,
+                 diameter):
+        """The checked model cloud, diameter and stage distances of a refinement."""
         _check_method(method, self.normals)
         if isinstance(iterations, bool) or not isinstance(iterations, (int, np.integer)) \
                 or iterations < 1:
             raise ValueError(f"iterations: expected a positive integer, found {iterations!r}")
         model, model_n = check_cloud(model_points, model_normals, "model")
         diameter = cloud_diameter(model) if diameter is None else positive(diameter, "diameter")
-        distances = _distances(max_correspondence, diameter)
+        return model, model_n, diameter, _distances(max_correspondence, diameter)
+
+    def _stages(self, T, model, model_n, distances, stages, iterations, method,
+                diameter) -> np.ndarray:
+        """``T`` after the ICP stages ``stages`` (indices into ``distances``); the last of
+        ``distances`` is the fine one (every scene point, error metric ``method``)."""
         point_to_point = _REG.TransformationEstimationPointToPoint(False)
         final = (_REG.TransformationEstimationPointToPlane() if method == "point_to_plane"
                  else point_to_point)
         with open3d_quiet_serial():
-            for k, distance in enumerate(distances):
-                last = k == len(distances) - 1
+            for k in stages:
+                distance, last = distances[k], k == len(distances) - 1
                 estimation = final if last else point_to_point
                 tree, target = ((self._tree, self._cloud) if last
                                 else (self._coarse_tree, self._coarse_cloud))
@@ -353,8 +430,7 @@ class IcpScene:
                     T = delta @ T
                     if motion < CONVERGED * diameter:
                         break
-        fitness, rmse = self.fit(T, model, model_n, distances[-1])
-        return T, fitness, rmse
+        return T
 
 
 def evaluate_fit(T, scene_points, model_points, model_normals=None,

@@ -201,3 +201,33 @@ def test_one_scene_serves_several_poses(bracket):
         assert re(shared[0], T) < 0.5
     assert scene.fit(T, points, normals, 0.0025) == refine.evaluate_fit(
         T, scene_points, points, normals, 0.0025)
+
+
+def test_refine_best_keeps_the_best_start_and_screens_hopeless_ones(bracket, monkeypatch):
+    """refine_best gives what refine gives for the winning start; a start far off the crop
+    stops after the wide stages (it never reaches the fine ones)."""
+    part, points, normals, T, scene_points, scene_normals = bracket
+    rng = np.random.default_rng(8)
+    near = compose(T, _perturbation(rng))
+    away = make_transform(rotation_about_axis([1.0, 0.0, 0.0], np.pi), T[:3, 3] + [0.3, 0, 0])
+    scene = refine.IcpScene(scene_points, scene_normals)
+    fine_runs = []
+    stages = refine.IcpScene._stages
+
+    def spy(self, T0, model, model_n, distances, which, *args):
+        if which[0] >= refine.SCREEN_AFTER:
+            fine_runs.append(T0)
+        return stages(self, T0, model, model_n, distances, which, *args)
+
+    monkeypatch.setattr(refine.IcpScene, "_stages", spy)
+    index, T_best, fitness, rmse = scene.refine_best([away, near], points, normals)
+    assert index == 1 and len(fine_runs) == 1
+    alone = scene.refine(near, points, normals)
+    assert T_best.tobytes() == alone[0].tobytes() and (fitness, rmse) == alone[1:]
+    assert re(T_best, T) < 0.5 and te(T_best, T) < 0.001
+    # One start: no screening, the result is refine's.
+    assert scene.refine_best([near], points, normals)[1].tobytes() == alone[0].tobytes()
+    with pytest.raises(ValueError, match="starts"):
+        scene.refine_best([], points, normals)
+    with pytest.raises(ValueError, match="starts\\[0\\]"):
+        scene.refine_best([np.eye(3)], points, normals)

@@ -25,8 +25,9 @@ Facts measured while building it (opencv-contrib 5.1, 2 shared CPU cores):
   0.97 / 0.88 at 0.45 / 0.57 s; pass ``scene_step=1/40`` for speed.
 - **Refinement.** OpenCV's own ``ICP.registerModelToScene`` made the poses worse in our
   trials (``l_bracket``, top 5 hypotheses); the hypotheses are refined with
-  ``stablepose.refine.IcpScene.refine`` (point-to-plane, coarse to fine, back-face culled) and
-  the best-fitting one is kept.
+  ``stablepose.refine.IcpScene.refine_best`` (point-to-plane, coarse to fine, back-face
+  culled; hypotheses far behind the best after the wide stages stop there) and the
+  best-fitting one is kept, as StablePose + ICP does with its hypotheses.
 - **A flat cloud crashes it.** A scene or model with no extent along x, y or z (a plane
   at one depth, which quantised depth can produce) ends the process with a segmentation
   fault; such scenes give "failed" here and such models a ValueError.
@@ -85,8 +86,8 @@ class PPFEstimator:
             ``relativeSceneSampleStep``; 1/5 = every 5th).
         scene_distance: scene sampling step, relative (OpenCV ``relativeSceneDistance``).
         n_hypotheses: how many of the best-voted poses are refined; the best fit is returned.
-        refine: refine with the kit's ICP (``IcpScene.refine``); without it the top-voted pose
-            is returned.
+        refine: refine with the kit's ICP (``IcpScene.refine_best``); without it the top-voted
+            pose is returned.
         diameter: object diameter in metres for the ICP distances and the score; None computes
             it from the model points.
 
@@ -159,9 +160,7 @@ class PPFEstimator:
             fitness, _ = evaluate_fit(poses[0], scene_points, self.model_points,
                                       self.model_normals, ICP_STAGES[-1] * self.diameter)
             return BaselineResult(poses[0], fitness, time.perf_counter() - start)
-        scene = IcpScene(scene_points, scene_normals)
-        fits = [scene.refine(T, self.model_points, self.model_normals, diameter=self.diameter)
-                for T in poses]
         # The best fit wins; the lower RMSE breaks ties; then the better-voted hypothesis.
-        T, fitness, _ = max(fits, key=lambda f: (f[1], -f[2]))
+        _, T, fitness, _ = IcpScene(scene_points, scene_normals).refine_best(
+            poses, self.model_points, self.model_normals, diameter=self.diameter)
         return BaselineResult(T, fitness, time.perf_counter() - start)
