@@ -768,7 +768,7 @@ def reproduce(profile: str = "tiny", out_dir="reproduce", data=None, seed: int =
 
     rows: dict[str, list[dict]] = {}
     patch_rows: dict[str, list[dict]] = {}     # PATCH_CURVES variants trained with patch losses
-    trained, timings = [], {}
+    trained, evaluated, timings = [], [], {}
     for name in names:
         variant, run = known[name], out / "runs" / name
         config = variant_config(variant, profile, seed=seed, epochs=epochs,
@@ -788,6 +788,7 @@ def reproduce(profile: str = "tiny", out_dir="reproduce", data=None, seed: int =
         if rows[name] is None or (patches and patch_rows[name] is None):
             rows[name] = evaluate_run(run, dataset, targets, name, seed, progress,
                                       patch_errors=patches)
+            evaluated.append(name)
             if patches:
                 patch_rows[name] = [p for r in rows[name] for p in r["patches"]]
                 _write_target_rows(patch_cache, patch_rows[name], PATCH_FIELDS)
@@ -802,6 +803,7 @@ def reproduce(profile: str = "tiny", out_dir="reproduce", data=None, seed: int =
         if rows[ICP_ROW] is None:
             rows[ICP_ROW] = evaluate_run(run, dataset, targets, ICP_ROW, seed, progress,
                                          icp=True)
+            evaluated.append(ICP_ROW)
             _write_target_rows(cache, rows[ICP_ROW], settings=settings)
         timings[f"evaluate {ICP_ROW}"] = time.perf_counter() - tic
     cap = CLASSICAL_MAX_TARGETS[profile] if max_classical_targets is None \
@@ -813,6 +815,7 @@ def reproduce(profile: str = "tiny", out_dir="reproduce", data=None, seed: int =
         rows[name] = _cached_rows(cache, None, settings=icp_settings)
         if rows[name] is None or len(rows[name]) != len(classical_targets):
             rows[name] = evaluate_classical(dataset, name, classical_targets, seed, progress)
+            evaluated.append(name)
             _write_target_rows(cache, rows[name], settings=icp_settings)
         timings[f"evaluate {name}"] = time.perf_counter() - tic
 
@@ -842,7 +845,7 @@ def reproduce(profile: str = "tiny", out_dir="reproduce", data=None, seed: int =
                      variant_config(VARIANTS[0], profile, seed=seed, epochs=epochs,
                                     max_samples=max_samples),
                      len(targets), len(classical_targets), names, seconds, trained, timings,
-                     patch_table, on_peer_targets)
+                     patch_table, on_peer_targets, evaluated)
     atomic_write_bytes(out / "report.md", report.encode())
     return dict(report=str(out / "report.md"), out_dir=str(out), main=tables["main"],
                 ablation=tables["ablation"], summaries=summaries, trained=trained,
@@ -1018,7 +1021,7 @@ def format_table(rows: Sequence[dict], seconds: bool = True) -> str:
 
 def _report(profile, data, seed, command, tables, summaries, figures, config, n_targets,
             n_classical, names, seconds, trained, timings, patch_table,
-            on_peer_targets) -> str:
+            on_peer_targets, evaluated) -> str:
     import torch
 
     from stablepose import __version__
@@ -1058,9 +1061,10 @@ def _report(profile, data, seed, command, tables, summaries, figures, config, n_
         + " Times are wall clock per object on this machine (every method's include cropping "
         "the object's points and normals from the depth; the learned methods' also patch "
         "extraction, group sampling and their share of one network pass per frame; the "
-        "classical ones exclude their per-object training). The paper's numbers "
-        "are on T-LESS (real Primesense depth, Pix2Pose detections, GPU), so they are a "
-        "target for the trends, not for the values.",
+        "classical ones exclude their per-object training). "
+        + _timing_provenance(summaries, evaluated)
+        + " The paper's numbers are on T-LESS (real Primesense depth, Pix2Pose detections, "
+        "GPU), so they are a target for the trends, not for the values.",
         "",
         "## Main table",
         "",
@@ -1114,7 +1118,7 @@ def _report(profile, data, seed, command, tables, summaries, figures, config, n_
     lines += [
         "## Reading it",
         "",
-        _reading(profile, summaries, n_targets, patch_table, on_peer_targets),
+        _reading(profile, summaries, n_targets, patch_table, on_peer_targets, evaluated),
         "",
         "## Time per stage of this call (s)",
         "",
@@ -1126,11 +1130,22 @@ def _report(profile, data, seed, command, tables, summaries, figures, config, n_
     return "\n".join(lines)
 
 
+def _timing_provenance(summaries: dict, evaluated: Sequence[str]) -> str:
+    """Which rows' times this call measured; times from different calls need not compare."""
+    cached = [f"`{name}`" for name in summaries if name not in evaluated]
+    if not cached:
+        return "Every row was evaluated in this call, so their times compare like for like."
+    return (f"Rows read from `targets/` keep the times of the call that evaluated them: "
+            f"{', '.join(cached)}; compare them with this call's rows only if the machine ran "
+            f"as fast then (delete `targets/NAME.csv` to measure a row again).")
+
+
 def _reading(profile: str, summaries: dict, n_targets: int, patch_table: list[dict],
-             on_peer_targets: dict) -> str:
+             on_peer_targets: dict, evaluated: Sequence[str]) -> str:
     """What the numbers can and cannot show, written from the measured values;
     ``on_peer_targets``: the summary of StablePose's best row (with ICP if run) on the
-    classical peers' targets, by row name, or empty."""
+    classical peers' targets, by row name, or empty; ``evaluated``: the rows this call
+    measured (the others were read from their caches)."""
     text = []
     if profile == "tiny":
         text.append(
@@ -1162,7 +1177,9 @@ def _reading(profile: str, summaries: dict, n_targets: int, patch_table: list[di
             f"On the {ours['n_targets']} targets the classical peers ran on, `{mine}` reaches "
             f"ADI recall {ours['adi']:.3f} at {ours['seconds']:.3f} s an object; "
             + "; ".join(f"`{p}` {summaries[p]['adi']:.3f} at {summaries[p]['seconds']:.3f} s "
-                        f"({summaries[p]['seconds'] / ours['seconds']:.1f}x that time)"
+                        f"({summaries[p]['seconds'] / ours['seconds']:.1f}x that time"
+                        + ("" if mine in evaluated and p in evaluated else
+                           ", not both measured in this call") + ")"
                         for p in peers) + ".")
     for kind in PATCH_CONSTRAINED:
         picked = [r for r in patch_table if r["kind"] == kind and r["method"] == "stablepose"]

@@ -366,14 +366,15 @@ class IcpScene:
             raise ValueError("starts: expected at least one starting pose, found none")
         model, model_n, diameter, distances = self._checked(
             model_points, model_normals, None, iterations, method, diameter)
-        wide = range(SCREEN_AFTER)
-        poses = [self._stages(T, model, model_n, distances, wide, iterations, method, diameter)
-                 for T in starts]
+        # With fewer stages than SCREEN_AFTER + 1 (ICP_STAGES changed) nothing is screened.
+        n_wide = SCREEN_AFTER if len(distances) > SCREEN_AFTER else 0
+        poses = [self._stages(T, model, model_n, distances, range(n_wide), iterations, method,
+                              diameter) for T in starts]
         survivors = list(range(len(starts)))
-        if len(starts) > 1:
-            reach = [self.fit(T, model, model_n, distances[SCREEN_AFTER])[0] for T in poses]
+        if len(starts) > 1 and n_wide:
+            reach = [self.fit(T, model, model_n, distances[n_wide])[0] for T in poses]
             survivors = [i for i in survivors if reach[i] >= max(reach) - SCREEN_MARGIN]
-        fine = range(SCREEN_AFTER, len(distances))
+        fine = range(n_wide, len(distances))
         fits = {}
         for i in survivors:
             T = self._stages(poses[i], model, model_n, distances, fine, iterations, method,

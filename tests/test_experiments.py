@@ -131,6 +131,7 @@ def reproduced(tmp_path_factory):
     out = tmp_path_factory.mktemp("repro")
     first = experiments.reproduce("tiny", out, variants=VARIANTS, classical=["ppf"], epochs=2,
                                   max_classical_targets=3, progress=False)
+    first["report_text"] = (out / "report.md").read_text()
     cached = {p.name: p.stat().st_mtime_ns for p in (out / "targets").iterdir()}
     second = experiments.reproduce("tiny", out, variants=VARIANTS, classical=["ppf"], epochs=2,
                                    max_classical_targets=3, progress=False)
@@ -304,6 +305,18 @@ def test_resuming_a_complete_reproduce_trains_nothing(reproduced):
     assert second["trained"] == [] and second["cache_unchanged"]
     assert second["main"] == first["main"] and second["ablation"] == first["ablation"]
     assert "all runs were complete" in (out / "report.md").read_text()
+
+
+def test_report_says_which_rows_this_call_timed(reproduced):
+    """Times read from the cache come from another call: the report says so, and a speed
+    ratio between rows of different calls is flagged."""
+    out, first, _ = reproduced
+    assert "Every row was evaluated in this call" in first["report_text"]
+    assert "not both measured in this call" not in first["report_text"]
+    again = (out / "report.md").read_text()
+    assert "Rows read from `targets/`" in again and "`stablepose`" in again
+    assert "not both measured in this call" not in again.split("Rows read from")[0]
+    assert "x that time, not both measured in this call)" in again
 
 
 def test_cli_reproduce_prints_the_tables(reproduced, capsys, monkeypatch):

@@ -215,13 +215,13 @@ def test_refine_best_keeps_the_best_start_and_screens_hopeless_ones(bracket, mon
     stages = refine.IcpScene._stages
 
     def spy(self, T0, model, model_n, distances, which, *args):
-        if which[0] >= refine.SCREEN_AFTER:
-            fine_runs.append(T0)
+        if len(distances) - 1 in which:
+            fine_runs.append(list(which))
         return stages(self, T0, model, model_n, distances, which, *args)
 
     monkeypatch.setattr(refine.IcpScene, "_stages", spy)
     index, T_best, fitness, rmse = scene.refine_best([away, near], points, normals)
-    assert index == 1 and len(fine_runs) == 1
+    assert index == 1 and fine_runs == [[2, 3]]
     alone = scene.refine(near, points, normals)
     assert T_best.tobytes() == alone[0].tobytes() and (fitness, rmse) == alone[1:]
     assert re(T_best, T) < 0.5 and te(T_best, T) < 0.001
@@ -231,3 +231,8 @@ def test_refine_best_keeps_the_best_start_and_screens_hopeless_ones(bracket, mon
         scene.refine_best([], points, normals)
     with pytest.raises(ValueError, match="starts\\[0\\]"):
         scene.refine_best([np.eye(3)], points, normals)
+    # Too few stages to screen after SCREEN_AFTER of them: every start runs every stage.
+    monkeypatch.setattr(refine, "ICP_STAGES", (0.05, 0.025))
+    fine_runs.clear()
+    assert scene.refine_best([away, near], points, normals)[0] == 1
+    assert fine_runs == [[0, 1], [0, 1]]
