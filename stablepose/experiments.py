@@ -1052,9 +1052,10 @@ def _report(profile, data, seed, command, tables, summaries, figures, config, n_
         "segmentation), one estimate per target, no ICP for the learned methods except the "
         f"row `{ICP_ROW}` (the kit's addition: the StablePose run's pose and, where they "
         "differ from it, its whole-object heads' poses, on the object fallback also that pose "
-        "turned half a turn about each principal axis of the model, each refined by the same "
-        "ICP and model cloud as the classical peers, the best fit kept, as PPF keeps the best "
-        "of its five refined hypotheses). BOP 2018 "
+        "turned half a turn about each principal axis of the model, the starting poses of the "
+        "same ICP and model cloud as the classical peers, the best fit kept, as PPF keeps the "
+        "best of its five hypotheses; with both, starts far behind the best after the two wide "
+        "ICP stages stop there). BOP 2018 "
         "SiSo: correct if ADI < 0.1 x diameter, or e_VSD < 0.3 with delta 15 mm, tau 20 mm. "
         f"The classical peers run on {n_classical} of them "
         + ("(all)." if n_classical == n_targets else "(a seeded random subset).")
@@ -1135,6 +1136,10 @@ def _timing_provenance(summaries: dict, evaluated: Sequence[str]) -> str:
     cached = [f"`{name}`" for name in summaries if name not in evaluated]
     if not cached:
         return "Every row was evaluated in this call, so their times compare like for like."
+    if not evaluated:
+        return ("Every row was read from `targets/`: their times come from the calls that "
+                "evaluated them, which need not be one (delete `targets/NAME.csv` to measure a "
+                "row again).")
     return (f"Rows read from `targets/` keep the times of the call that evaluated them: "
             f"{', '.join(cached)}; compare them with this call's rows only if the machine ran "
             f"as fast then (delete `targets/NAME.csv` to measure a row again).")

@@ -38,7 +38,8 @@ ROUTE_NAMES = ("stable groups", "context fallback", "object fallback")
 """``PoseEstimate.route`` by the network's route index (ROUTE_GROUP, _CONTEXT, _OBJECT)."""
 
 ICP_HYPOTHESES = ("route", "object", "context", "half turn 1", "half turn 2", "half turn 3")
-"""The poses ICP refines, best fit kept: the route's pose, the whole-object heads'
+"""The poses ICP starts from, best fit kept (``IcpScene.refine_best``, which stops those far
+behind after the wide stages): the route's pose, the whole-object heads'
 (``PoseEstimate.head_poses``; a head's pose that is the route's, on a fallback, is refined
 once) and, on the object fallback only, the route's pose turned half a turn about each of the
 model's principal axes (:func:`half_turns`)."""
@@ -200,7 +201,7 @@ class PoseEstimate:
         refined: whether ICP refined the pose.
         head_poses: the whole-object heads' poses (4, 4), model-to-camera, metres, by head:
             ``"object"`` always, ``"context"`` when the object has two or more patches (its
-            context is defined). With ICP they are refined beside ``T_m2c``
+            context is defined). With ICP they are starting poses beside ``T_m2c``
             (:data:`ICP_HYPOTHESES`).
         refined_from: with ICP, the hypothesis whose refinement fitted best and became
             ``T_m2c``, one of :data:`ICP_HYPOTHESES` (``"route"``: the pose of ``route``).
@@ -422,8 +423,10 @@ class StablePoseEstimator:
                     patch_dirs=np.array(prepared.patch_dir, np.float64))
 
     def _refine(self, estimate: PoseEstimate, sample, req: dict) -> PoseEstimate:
-        """ICP from each of :data:`ICP_HYPOTHESES` on the same crop; the best fit (the lower
-        RMSE on a tie) becomes the pose, as the PPF baseline keeps the best of its votes."""
+        """ICP from each distinct pose of :data:`ICP_HYPOTHESES` on the same crop
+        (``IcpScene.refine_best``: starts far behind the best after the wide stages stop
+        there); the best fit (the lower RMSE, then the earlier hypothesis, on a tie) becomes
+        the pose, as the PPF baseline keeps the best of its votes."""
         from stablepose.refine import IcpScene
 
         if req.get("model_points") is None:

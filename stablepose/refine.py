@@ -34,17 +34,17 @@ Three details matter for a partial view of a complete model:
   run's 406 validation crops, against 500 model points) costs about as much as ten
   nearest-neighbour queries of the model; Open3D's ``registration_icp`` builds one at every
   call, and back-face culling needs a call every few iterations. :class:`IcpScene` builds the
-  crop's trees once and serves every ICP run and fit score on it (PPF refines five hypotheses
-  per crop, StablePose up to three, or six on its object fallback). The coarse stages search
-  at most ``MAX_SCENE_POINTS`` scene points (an even stride through the crop's pixels) and
-  align at most ``COARSE_MODEL_POINTS`` model points; the last stage and the fitness use every
-  point, which keeps the precision. A stage ends after ``iterations`` or once an iteration
-  moves no aligned model point more than ``CONVERGED`` x the diameter. On the 300 test crops
-  the `cpu` run shares with the classical peers, starting from its StablePose poses (same
-  machine and load): ADI recall after ICP 0.947 at 52 ms an object with ``registration_icp``
-  (30 iterations a stage), 0.950 at 23 ms this way; on the 406 validation crops 0.931 at 54 ms
-  and 0.924 at 28 ms. Looser settings cost recall there: ``CONVERGED`` 3e-3 0.909, 100 coarse
-  model points 0.911, 20 iterations a stage 0.914.
+  crop's trees once and serves every ICP run and fit score on it (PPF screens five hypotheses
+  per crop, StablePose up to three, or six on its object fallback; see below). The coarse
+  stages search at most ``MAX_SCENE_POINTS`` scene points (an even stride through the crop's
+  pixels) and align at most ``COARSE_MODEL_POINTS`` model points; the last stage and the
+  fitness use every point, which keeps the precision. A stage ends after ``iterations`` or
+  once an iteration moves no aligned model point more than ``CONVERGED`` x the diameter. On
+  the 300 test crops the `cpu` run shares with the classical peers, starting from its
+  StablePose poses (same machine and load): ADI recall after ICP 0.947 at 52 ms an object
+  with ``registration_icp`` (30 iterations a stage), 0.950 at 23 ms this way; on the 406
+  validation crops 0.931 at 54 ms and 0.924 at 28 ms. Looser settings cost recall there:
+  ``CONVERGED`` 3e-3 0.909, 100 coarse model points 0.911, 20 iterations a stage 0.914.
 - **Screening several starts.** A crop often has several candidate poses (PPF's five
   best-voted, StablePose's route and head poses), and only the best fit is kept.
   :meth:`IcpScene.refine_best` runs the two widest stages for every start, then scores each
@@ -255,7 +255,7 @@ class IcpScene:
     """An object crop made ready for ICP: its points, normals and k-d trees, built once.
 
     Every ICP run and fit score on the crop shares the trees (see the module docstring): a
-    PPF crop refines five hypotheses, and a tree costs about ten nearest-neighbour queries.
+    PPF crop screens five hypotheses, and a tree costs about ten nearest-neighbour queries.
 
     Args:
         points: (N, 3) float, metres, camera frame: the object's observed points.
@@ -354,9 +354,10 @@ class IcpScene:
                 (the stages are always ``ICP_STAGES`` x ``diameter``).
 
         Returns:
-            ``(index, T (4, 4), fitness, rmse)``: the start whose refined pose fits best (the
-            higher fitness at the finest distance, then the lower RMSE, then the earlier
-            start) and that refined pose with its :meth:`fit`.
+            ``(index, T (4, 4), fitness, rmse)``: of the starts that passed the screen, the
+            one whose refined pose fits best (the higher fitness at the finest distance, then
+            the lower RMSE, then the earlier start), and that refined pose with its
+            :meth:`fit`.
 
         Raises:
             ValueError: on no starts, or as :meth:`refine`.
@@ -366,14 +367,16 @@ class IcpScene:
             raise ValueError("starts: expected at least one starting pose, found none")
         model, model_n, diameter, distances = self._checked(
             model_points, model_normals, None, iterations, method, diameter)
-        # With fewer stages than SCREEN_AFTER + 1 (ICP_STAGES changed) nothing is screened.
+        # With fewer stages than SCREEN_AFTER + 1 (ICP_STAGES changed), or SCREEN_AFTER = 0,
+        # nothing is screened.
         n_wide = SCREEN_AFTER if len(distances) > SCREEN_AFTER else 0
         poses = [self._stages(T, model, model_n, distances, range(n_wide), iterations, method,
                               diameter) for T in starts]
         survivors = list(range(len(starts)))
         if len(starts) > 1 and n_wide:
-            reach = [self.fit(T, model, model_n, distances[n_wide])[0] for T in poses]
-            survivors = [i for i in survivors if reach[i] >= max(reach) - SCREEN_MARGIN]
+            screen_fitness = [self.fit(T, model, model_n, distances[n_wide])[0] for T in poses]
+            bar = max(screen_fitness) - SCREEN_MARGIN
+            survivors = [i for i in survivors if screen_fitness[i] >= bar]
         fine = range(n_wide, len(distances))
         fits = {}
         for i in survivors:
@@ -444,7 +447,8 @@ def refine_icp(T_init, scene_points, scene_normals, model_points, model_normals=
                max_correspondence=None, iterations: int = 30, method: str = "point_to_plane",
                diameter: float | None = None) -> tuple[np.ndarray, float, float]:
     """:meth:`IcpScene.refine` of one pose on a crop; to refine several poses on the same
-    crop, build one :class:`IcpScene` and call its ``refine`` for each.
+    crop, build one :class:`IcpScene` and call its ``refine`` for each, or its
+    ``refine_best`` when only the best fit is wanted.
 
     Args:
         T_init: (4, 4) starting pose ``T_m2c``, metres.

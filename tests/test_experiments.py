@@ -290,12 +290,13 @@ def test_icp_rows_made_with_other_icp_settings_are_evaluated_again(reproduced, t
         cached = experiments._cached_rows(tmp_path / "targets" / f"{name}.csv", None,
                                           settings=made_with())
         assert cached, name          # valid before the change: the test can fail
-    monkeypatch.setattr(refine, "ICP_STAGES", (0.1, 0.05, 0.025))
-    for name, made_with in settings.items():
-        assert experiments._cached_rows(tmp_path / "targets" / f"{name}.csv", None,
-                                        settings=made_with()) is None
+    for changed in (("ICP_STAGES", (0.1, 0.05, 0.025)), ("SCREEN_MARGIN", 0.2)):
+        monkeypatch.setattr(refine, *changed)
+        for name, made_with in settings.items():
+            assert experiments._cached_rows(tmp_path / "targets" / f"{name}.csv", None,
+                                            settings=made_with()) is None, changed
+        monkeypatch.undo()
     (tmp_path / "targets" / "ppf.settings.json").unlink()  # a cache from before the settings
-    monkeypatch.undo()
     assert experiments._cached_rows(tmp_path / "targets" / "ppf.csv", None,
                                     settings=experiments._icp_settings()) is None
 
@@ -314,9 +315,11 @@ def test_report_says_which_rows_this_call_timed(reproduced):
     assert "Every row was evaluated in this call" in first["report_text"]
     assert "not both measured in this call" not in first["report_text"]
     again = (out / "report.md").read_text()
-    assert "Rows read from `targets/`" in again and "`stablepose`" in again
-    assert "not both measured in this call" not in again.split("Rows read from")[0]
-    assert "x that time, not both measured in this call)" in again
+    provenance = again.split("Every row was read from `targets/`")
+    assert len(provenance) == 2 and "x that time, not both measured in this call)" in again
+    mixed = experiments._timing_provenance({"stablepose": {}, "ppf": {}}, ["ppf"])
+    assert mixed.startswith("Rows read from `targets/`") and "`stablepose`" in mixed
+    assert "`ppf`" not in mixed
 
 
 def test_cli_reproduce_prints_the_tables(reproduced, capsys, monkeypatch):

@@ -225,6 +225,14 @@ def test_refine_best_keeps_the_best_start_and_screens_hopeless_ones(bracket, mon
     alone = scene.refine(near, points, normals)
     assert T_best.tobytes() == alone[0].tobytes() and (fitness, rmse) == alone[1:]
     assert re(T_best, T) < 0.5 and te(T_best, T) < 0.001
+    # Two starts that tie: both pass the screen, the earlier one wins.
+    fine_runs.clear()
+    assert scene.refine_best([near, near], points, normals)[0] == 0 and len(fine_runs) == 2
+    # A start a few degrees worse is within the margin after the wide stages: it is finished
+    # too, not dropped for being second.
+    fine_runs.clear()
+    scene.refine_best([near, compose(near, _perturbation(rng, 3.0, 0.002))], points, normals)
+    assert len(fine_runs) == 2
     # One start: no screening, the result is refine's.
     assert scene.refine_best([near], points, normals)[1].tobytes() == alone[0].tobytes()
     with pytest.raises(ValueError, match="starts"):
