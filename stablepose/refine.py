@@ -53,7 +53,9 @@ Three details matter for a partial view of a complete model:
   the `cpu` StablePose run (1314 starts, 3.2 a crop): ADI recall after ICP 0.968 either way,
   ICP time 44 -> 38-40 ms a crop (two runs in one process); on 160 of the same crops PPF's
   five hypotheses: recall 0.969 either way, ICP 88 -> 64 ms a crop. Every margin from 0.02 to
-  0.2 kept the recall; screening after the widest stage alone lost it (0.963 at 0.05).
+  0.2 kept the recall; screening after the widest stage alone lost it (0.963 at 0.05). On the
+  400 validation crops of the `tiny` network's small-set run (weaker starts) the screening
+  raised the recall after ICP from 0.930 to 0.938.
   Also tried there and not kept: point-to-plane steps in the coarse stages (0.911) and
   Anderson acceleration of the point-to-point steps (0.956, no fewer iterations).
 - **Back-face culling.** The camera sees one side of the object. Model points whose normals
