@@ -56,7 +56,9 @@ Resuming: a variant whose run has trained all its epochs is not trained again, o
 not is continued with ``train(..., resume=True)``; a method's per-target CSV is reused when
 it is newer than its run's checkpoint (for :data:`PATCH_CURVES`, together with its
 ``NAME.patches.csv``; an older cache without one is evaluated again). A rerun of the same
-command therefore only redoes what is missing (and the report).
+command therefore only redoes what is missing (and the report). Beside each CSV,
+``NAME.call.json`` records which call measured it, so that the report can say which rows'
+times were measured together and compare like for like.
 """
 
 from __future__ import annotations
@@ -69,6 +71,7 @@ import platform
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass, field, replace
+from datetime import datetime, timezone
 from pathlib import Path
 
 import numpy as np
@@ -622,19 +625,39 @@ def _settings_path(csv_path: Path) -> Path:
     return csv_path.with_suffix(".settings.json")
 
 
+def _call_path(csv_path: Path) -> Path:
+    return csv_path.with_suffix(".call.json")
+
+
 def _write_target_rows(path: Path, rows: Sequence[dict],
-                       fields: Sequence[str] = ROW_FIELDS, settings: dict | None = None) -> None:
-    """Write rows as CSV; with ``settings``, then a ``NAME.settings.json`` beside it (after the
-    CSV, so that an interrupted write leaves no settings that vouch for an old CSV)."""
+                       fields: Sequence[str] = ROW_FIELDS, settings: dict | None = None,
+                       call: str | None = None) -> None:
+    """Write rows as CSV; with ``settings``, then a ``NAME.settings.json`` beside it, and with
+    ``call`` (the id of the measuring call) a ``NAME.call.json`` (both after the CSV, and an
+    old call file is removed first, so that an interrupted write leaves nothing that vouches
+    for an old CSV)."""
     def cell(k, v):
         if k == "pose":
             return "" if v is None else " ".join(repr(float(x)) for x in np.ravel(v))
         return repr(v) if isinstance(v, float) else v
 
+    _call_path(path).unlink(missing_ok=True)
     atomic_write_bytes(path, _csv_bytes([{k: cell(k, r[k]) for k in fields} for r in rows],
                                         fields))
     if settings is not None:
         atomic_write_bytes(_settings_path(path), json.dumps(settings, sort_keys=True).encode())
+    if call is not None:
+        atomic_write_bytes(_call_path(path), json.dumps({"call": call}).encode())
+
+
+def _measuring_call(csv_path: Path) -> str | None:
+    """The id of the call that measured a cached CSV (``NAME.call.json``), or None when
+    unknown (a cache from before the kit recorded it, or an unreadable file)."""
+    try:
+        call = json.loads(_call_path(csv_path).read_text()).get("call")
+    except (OSError, ValueError, AttributeError):
+        return None
+    return call if isinstance(call, str) else None
 
 
 def _read_target_rows(path: Path, fields: Sequence[str] = ROW_FIELDS) -> list[dict]:
@@ -768,7 +791,9 @@ def reproduce(profile: str = "tiny", out_dir="reproduce", data=None, seed: int =
 
     rows: dict[str, list[dict]] = {}
     patch_rows: dict[str, list[dict]] = {}     # PATCH_CURVES variants trained with patch losses
-    trained, evaluated, timings = [], [], {}
+    # Identifies this call in NAME.call.json: which rows' times were measured together.
+    call = datetime.now(timezone.utc).isoformat(timespec="microseconds")
+    trained, measured, timings = [], {}, {}
     for name in names:
         variant, run = known[name], out / "runs" / name
         config = variant_config(variant, profile, seed=seed, epochs=epochs,
@@ -788,11 +813,11 @@ def reproduce(profile: str = "tiny", out_dir="reproduce", data=None, seed: int =
         if rows[name] is None or (patches and patch_rows[name] is None):
             rows[name] = evaluate_run(run, dataset, targets, name, seed, progress,
                                       patch_errors=patches)
-            evaluated.append(name)
             if patches:
                 patch_rows[name] = [p for r in rows[name] for p in r["patches"]]
                 _write_target_rows(patch_cache, patch_rows[name], PATCH_FIELDS)
-            _write_target_rows(cache, rows[name])
+            _write_target_rows(cache, rows[name], call=call)
+        measured[name] = _measuring_call(cache)
         timings[f"evaluate {name}"] = time.perf_counter() - tic
     icp_settings = _icp_settings()
     if "stablepose" in names:
@@ -803,8 +828,8 @@ def reproduce(profile: str = "tiny", out_dir="reproduce", data=None, seed: int =
         if rows[ICP_ROW] is None:
             rows[ICP_ROW] = evaluate_run(run, dataset, targets, ICP_ROW, seed, progress,
                                          icp=True)
-            evaluated.append(ICP_ROW)
-            _write_target_rows(cache, rows[ICP_ROW], settings=settings)
+            _write_target_rows(cache, rows[ICP_ROW], settings=settings, call=call)
+        measured[ICP_ROW] = _measuring_call(cache)
         timings[f"evaluate {ICP_ROW}"] = time.perf_counter() - tic
     cap = CLASSICAL_MAX_TARGETS[profile] if max_classical_targets is None \
         else max_classical_targets
@@ -815,8 +840,8 @@ def reproduce(profile: str = "tiny", out_dir="reproduce", data=None, seed: int =
         rows[name] = _cached_rows(cache, None, settings=icp_settings)
         if rows[name] is None or len(rows[name]) != len(classical_targets):
             rows[name] = evaluate_classical(dataset, name, classical_targets, seed, progress)
-            evaluated.append(name)
-            _write_target_rows(cache, rows[name], settings=icp_settings)
+            _write_target_rows(cache, rows[name], settings=icp_settings, call=call)
+        measured[name] = _measuring_call(cache)
         timings[f"evaluate {name}"] = time.perf_counter() - tic
 
     summaries = {name: summarize(r) for name, r in rows.items()}
@@ -845,7 +870,7 @@ def reproduce(profile: str = "tiny", out_dir="reproduce", data=None, seed: int =
                      variant_config(VARIANTS[0], profile, seed=seed, epochs=epochs,
                                     max_samples=max_samples),
                      len(targets), len(classical_targets), names, seconds, trained, timings,
-                     patch_table, on_peer_targets, evaluated)
+                     patch_table, on_peer_targets, measured, call)
     atomic_write_bytes(out / "report.md", report.encode())
     return dict(report=str(out / "report.md"), out_dir=str(out), main=tables["main"],
                 ablation=tables["ablation"], summaries=summaries, trained=trained,
@@ -1021,7 +1046,7 @@ def format_table(rows: Sequence[dict], seconds: bool = True) -> str:
 
 def _report(profile, data, seed, command, tables, summaries, figures, config, n_targets,
             n_classical, names, seconds, trained, timings, patch_table,
-            on_peer_targets, evaluated) -> str:
+            on_peer_targets, measured, call) -> str:
     import torch
 
     from stablepose import __version__
@@ -1063,7 +1088,7 @@ def _report(profile, data, seed, command, tables, summaries, figures, config, n_
         "the object's points and normals from the depth; the learned methods' also patch "
         "extraction, group sampling and their share of one network pass per frame; the "
         "classical ones exclude their per-object training). "
-        + _timing_provenance(summaries, evaluated)
+        + _timing_provenance(measured, call)
         + " The paper's numbers are on T-LESS (real Primesense depth, Pix2Pose detections, "
         "GPU), so they are a target for the trends, not for the values.",
         "",
@@ -1119,7 +1144,7 @@ def _report(profile, data, seed, command, tables, summaries, figures, config, n_
     lines += [
         "## Reading it",
         "",
-        _reading(profile, summaries, n_targets, patch_table, on_peer_targets, evaluated),
+        _reading(profile, summaries, n_targets, patch_table, on_peer_targets, measured),
         "",
         "## Time per stage of this call (s)",
         "",
@@ -1131,26 +1156,36 @@ def _report(profile, data, seed, command, tables, summaries, figures, config, n_
     return "\n".join(lines)
 
 
-def _timing_provenance(summaries: dict, evaluated: Sequence[str]) -> str:
-    """Which rows' times this call measured; times from different calls need not compare."""
-    cached = [f"`{name}`" for name in summaries if name not in evaluated]
-    if not cached:
+def _timing_provenance(measured: dict, call: str) -> str:
+    """Which call measured each row's times (``measured``: row name -> call id, None when
+    unknown; ``call``: this call's id): times from different calls need not compare."""
+    by_call: dict[str | None, list[str]] = {}
+    for name, made_by in measured.items():
+        by_call.setdefault(made_by, []).append(f"`{name}`")
+    if list(by_call) == [call]:
         return "Every row was evaluated in this call, so their times compare like for like."
-    if not evaluated:
-        return ("Every row was read from `targets/`: their times come from the calls that "
-                "evaluated them, which need not be one (delete `targets/NAME.csv` to measure a "
-                "row again).")
-    return (f"Rows read from `targets/` keep the times of the call that evaluated them: "
-            f"{', '.join(cached)}; compare them with this call's rows only if the machine ran "
-            f"as fast then (delete `targets/NAME.csv` to measure a row again).")
+    if len(by_call) == 1 and None not in by_call:
+        return (f"Every row was read from `targets/`, all measured by one earlier call "
+                f"({_when(next(iter(by_call)))}), so their times compare like for like.")
+    groups = [(("this call" if made_by == call else f"the call of {_when(made_by)}")
+               if made_by is not None else "an earlier call the kit did not record")
+              + ": " + ", ".join(names) for made_by, names in by_call.items()]
+    return (f"Rows were measured in different calls ({'; '.join(groups)}): times from "
+            f"different calls compare only if the machine ran as fast in both (delete "
+            f"`targets/NAME.csv` to measure a row again).")
+
+
+def _when(call: str) -> str:
+    """A call id (ISO time, UTC) as the report prints it: to the second."""
+    return call[:19].replace("T", " ") + " UTC"
 
 
 def _reading(profile: str, summaries: dict, n_targets: int, patch_table: list[dict],
-             on_peer_targets: dict, evaluated: Sequence[str]) -> str:
+             on_peer_targets: dict, measured: dict) -> str:
     """What the numbers can and cannot show, written from the measured values;
     ``on_peer_targets``: the summary of StablePose's best row (with ICP if run) on the
-    classical peers' targets, by row name, or empty; ``evaluated``: the rows this call
-    measured (the others were read from their caches)."""
+    classical peers' targets, by row name, or empty; ``measured``: the id of the call that
+    measured each row (None when unknown)."""
     text = []
     if profile == "tiny":
         text.append(
@@ -1183,8 +1218,9 @@ def _reading(profile: str, summaries: dict, n_targets: int, patch_table: list[di
             f"ADI recall {ours['adi']:.3f} at {ours['seconds']:.3f} s an object; "
             + "; ".join(f"`{p}` {summaries[p]['adi']:.3f} at {summaries[p]['seconds']:.3f} s "
                         f"({summaries[p]['seconds'] / ours['seconds']:.1f}x that time"
-                        + ("" if mine in evaluated and p in evaluated else
-                           ", not both measured in this call") + ")"
+                        + ("" if measured.get(mine) is not None
+                           and measured.get(mine) == measured.get(p)
+                           else ", not measured in the same call") + ")"
                         for p in peers) + ".")
     for kind in PATCH_CONSTRAINED:
         picked = [r for r in patch_table if r["kind"] == kind and r["method"] == "stablepose"]

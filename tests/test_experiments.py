@@ -308,18 +308,34 @@ def test_resuming_a_complete_reproduce_trains_nothing(reproduced):
     assert "all runs were complete" in (out / "report.md").read_text()
 
 
-def test_report_says_which_rows_this_call_timed(reproduced):
-    """Times read from the cache come from another call: the report says so, and a speed
-    ratio between rows of different calls is flagged."""
+def test_report_says_which_call_measured_each_rows_times(reproduced, tmp_path):
+    """Each cached CSV records the call that measured it: the report says which rows' times
+    were measured together and flags a speed ratio between rows of different calls."""
     out, first, _ = reproduced
     assert "Every row was evaluated in this call" in first["report_text"]
-    assert "not both measured in this call" not in first["report_text"]
-    again = (out / "report.md").read_text()
-    provenance = again.split("Every row was read from `targets/`")
-    assert len(provenance) == 2 and "x that time, not both measured in this call)" in again
-    mixed = experiments._timing_provenance({"stablepose": {}, "ppf": {}}, ["ppf"])
-    assert mixed.startswith("Rows read from `targets/`") and "`stablepose`" in mixed
-    assert "`ppf`" not in mixed
+    assert "not measured in the same call" not in first["report_text"]
+    again = (out / "report.md").read_text()       # every row read from the first call's cache
+    assert "all measured by one earlier call" in again
+    assert "not measured in the same call" not in again
+    now, earlier = "2026-12-14T01:00:00.000001+00:00", "2026-12-13T22:00:00.000001+00:00"
+    mixed = experiments._timing_provenance(
+        {"stablepose": earlier, experiments.ICP_ROW: now, "ppf": now, "fpfh": None}, now)
+    assert ("this call: `stablepose_icp`, `ppf`" in mixed
+            and "the call of 2026-12-13 22:00:00 UTC: `stablepose`" in mixed
+            and "an earlier call the kit did not record: `fpfh`" in mixed)
+    ours = {experiments.ICP_ROW: dict(n_targets=3, adi=0.9, seconds=0.05)}
+    for peer_call, flagged in ((now, False), (earlier, True), (None, True)):
+        reading = experiments._reading(
+            "cpu", {"ppf": dict(adi=0.8, seconds=0.2)}, 3, [], ours,
+            {experiments.ICP_ROW: now, "ppf": peer_call})
+        assert "4.0x that time" in reading
+        assert ("not measured in the same call" in reading) == flagged, peer_call
+    # A CSV written without a call id, or rewritten after one, has no measuring call.
+    path = tmp_path / "rows.csv"
+    experiments._write_target_rows(path, [], call=now)
+    assert experiments._measuring_call(path) == now
+    experiments._write_target_rows(path, [])
+    assert experiments._measuring_call(path) is None
 
 
 def test_cli_reproduce_prints_the_tables(reproduced, capsys, monkeypatch):
