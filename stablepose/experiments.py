@@ -1,7 +1,7 @@
 """The paper's experiments as functions returning data: variants, evaluation, ``reproduce``.
 
 :func:`reproduce` is ``stablepose reproduce --profile tiny|cpu|paper``: it generates the
-synthetic dataset of the profile, trains StablePose, its ablations (the paper's Table 6) and
+synthetic dataset of the profile, trains StablePose, its ablations (the paper's Table 3) and
 the PointNet++ direct-regression baseline, evaluates them on the test split beside the
 classical depth-only peers (PPF + ICP, FPFH + RANSAC + ICP), and writes a report with the
 paper's numbers beside the measured ones, the CSVs behind every table and figure, and the
@@ -1096,7 +1096,7 @@ def _report(profile, data, seed, command, tables, summaries, figures, config, n_
         "",
         _md_table(tables["main"], True),
         "",
-        "## Ablations (Table 6 of the paper)",
+        "## Ablations (Table 3 of the paper)",
         "",
         _md_table(tables["ablation"], False),
         "",

@@ -20,7 +20,7 @@ the checkpoint and restored. A run killed during epoch ``e + 1`` and resumed fro
 Checkpoints hold tensors and plain Python types only, so ``torch.load(...,
 weights_only=True)`` reads them.
 
-Ablations (Table 6 of the paper): ``symmetric="best"`` (back-propagate with the best
+Ablations (Table 3 of the paper): ``symmetric="best"`` (back-propagate with the best
 instead of all), ``patch_losses=False`` (no point-to-plane / -axis losses, and so no
 warm-up), ``context=False`` (no inter-patch context: ``StablePoseNet(use_context=False)``), and
 ``group_size`` 1, 2 or 5 (the k-patch group ablations). :func:`load_model` rebuilds the

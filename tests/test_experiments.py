@@ -172,7 +172,7 @@ def test_report_numbers_equal_the_csvs(reproduced):
     out, _, _ = reproduced
     tables = _report_rows((out / "report.md").read_text())
     main = tables["Main table"]
-    ablation = tables["Ablations (Table 6 of the paper)"]
+    ablation = tables["Ablations (Table 3 of the paper)"]
     for row in _read_csv(out / "main_table.csv"):
         n, adi, vsd, sec, ar_mssd = main[row["method"]][:5]
         assert (int(n), adi, vsd, sec, ar_mssd) == (int(row["n_targets"]), row["adi"],
