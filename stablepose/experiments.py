@@ -1167,6 +1167,10 @@ def _timing_provenance(measured: dict, call: str) -> str:
     if len(by_call) == 1 and None not in by_call:
         return (f"Every row was read from `targets/`, all measured by one earlier call "
                 f"({_when(next(iter(by_call)))}), so their times compare like for like.")
+    if list(by_call) == [None]:
+        return ("Every row was read from `targets/`, cached before the kit recorded which "
+                "call measured a row, so their times need not compare (delete "
+                "`targets/NAME.csv` to measure a row again).")
     groups = [(("this call" if made_by == call else f"the call of {_when(made_by)}")
                if made_by is not None else "an earlier call the kit did not record")
               + ": " + ", ".join(names) for made_by, names in by_call.items()]

@@ -330,6 +330,7 @@ def test_report_says_which_call_measured_each_rows_times(reproduced, tmp_path):
             {experiments.ICP_ROW: now, "ppf": peer_call})
         assert "4.0x that time" in reading
         assert ("not measured in the same call" in reading) == flagged, peer_call
+    assert "need not compare" in experiments._timing_provenance({"ppf": None}, now)
     # A CSV written without a call id, or rewritten after one, has no measuring call.
     path = tmp_path / "rows.csv"
     experiments._write_target_rows(path, [], call=now)
