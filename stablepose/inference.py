@@ -440,11 +440,10 @@ class StablePoseEstimator:
             T = candidates.get(name)
             if T is not None and not any(np.array_equal(T, other) for other in starts.values()):
                 starts[name] = T
-        names = list(starts)
         best, T, _, _ = IcpScene(*sample.valid_points()).refine_best(
-            [starts[name] for name in names], req["model_points"], req.get("model_normals"),
+            list(starts.values()), req["model_points"], req.get("model_normals"),
             diameter=req["object_info"].get("diameter"))
-        estimate.T_m2c, estimate.refined, estimate.refined_from = T, True, names[best]
+        estimate.T_m2c, estimate.refined, estimate.refined_from = T, True, list(starts)[best]
         return estimate
 
 
