@@ -642,8 +642,8 @@ def check_point_to_plane_loss(answer: Callable) -> None:
         candidates = [
             (signed.mean(), "That is the mean *signed* distance: points on both sides of the "
                             "plane cancel. Take the absolute value before averaging."),
-            (np.mean(signed**2), "That is the mean squared distance; Eq. (2) averages plain "
-                                 "(absolute) distances."),
+            (np.mean(signed**2), "That is the mean squared distance; Eq. (2) sums plain "
+                                 "(absolute) distances, the kit averages them."),
             (np.abs(signed).sum(), "That is the sum; the loss is the mean over the points."),
             (1000 * expected, "That looks like millimetres; the kit works in metres."),
         ]
@@ -674,7 +674,7 @@ def _hypotheses(rng: np.random.Generator, k: int, angles_deg, noise: float = 0.0
 
 
 def _assignment_cost(pred, gt, points) -> np.ndarray:
-    """(M+1, M+1): sum over model points of ||T_m x - T_k x|| (the paper's B, Eq. 10)."""
+    """(M+1, M+1): sum over model points of ||T_m x - T_k x|| (the paper's B, Eq. 6)."""
     P = np.stack([geometry.apply(T, points) for T in pred])
     G = np.stack([geometry.apply(T, points) for T in gt])
     return np.linalg.norm(P[:, None] - G[None], axis=-1).sum(axis=-1)
@@ -685,7 +685,7 @@ def check_assignment(answer: Callable) -> None:
 
     ``perm[m]`` is the ground-truth pose matched to prediction ``m``; the matching must be a
     permutation minimising the summed point distance ``sum_m B[m, perm[m]]`` of the paper's
-    Eq. (10) (the paper calls B a *benefit* but defines it as a distance). The reference is
+    Eq. (6) (the paper calls B a *benefit* but defines it as a distance). The reference is
     ``scipy.optimize.linear_sum_assignment``. Cases: a 4-fold symmetric part with shuffled
     predictions, and predictions where nearest-neighbour and greedy matching both go wrong.
     """
@@ -718,7 +718,7 @@ def check_assignment(answer: Callable) -> None:
         _, worst = linear_sum_assignment(cost, maximize=True)
         if np.array_equal(perm, worst):
             hint = ("You maximised the summed distance. The paper calls B a benefit, but its "
-                    "Eq. (10) is a distance: minimise it (linear_sum_assignment's default).")
+                    "Eq. (6) is a distance: minimise it (linear_sum_assignment's default).")
         elif np.array_equal(np.argsort(perm), best):
             hint = ("You returned, for each ground truth, its prediction; return for each "
                     "prediction m its ground truth perm[m] (the inverse permutation).")
@@ -1265,9 +1265,9 @@ def check_point_to_point_loss(answer: Callable) -> None:
         dist = np.linalg.norm(d, axis=1)
         wrong_R = (points @ T[:3, :3] + T[:3, 3]) - (points @ T_gt[:3, :3] + T_gt[:3, 3])
         _scalar_case(answer, args, expected, "the loss in metres", name, [
-            (np.mean(dist**2), "That is the mean *squared* distance; Eq. (1) averages plain "
-                               "distances (metres)."),
-            (np.sqrt(np.mean(dist**2)), "That is the RMS distance; Eq. (1) is the mean distance."),
+            (np.mean(dist**2), "That is the mean *squared* distance; Eq. (1) sums plain "
+                               "distances, the kit averages them (metres)."),
+            (np.sqrt(np.mean(dist**2)), "That is the RMS distance; the loss is the mean distance."),
             (dist.sum(), "That is the sum; the kit's loss is the mean over the model points."),
             (np.abs(d).sum(axis=1).mean(), "That is the L1 (sum of |dx|, |dy|, |dz|) distance; "
                                            "use the Euclidean norm of each difference."),
@@ -1337,8 +1337,8 @@ def check_point_to_axis_loss(answer: Callable) -> None:
                                              "w - (w . d) d."),
             (np.mean(np.abs(dist_origin - r)), "You measured the distance to a line through "
                                                "the origin: subtract the axis point first."),
-            (np.mean((dist - r) ** 2), "That is the mean squared error; Eq. (3) averages "
-                                       "|d - r|."),
+            (np.mean((dist - r) ** 2), "That is the mean squared error; Eq. (3) sums "
+                                       "|d - r|, the kit averages it."),
             (1000 * expected, "That looks like millimetres; the kit works in metres."),
         ], "Map points with the predicted pose, R_pred^T (x - t_pred); map the axis point with "
            "the true pose and its direction with R_gt^T; w = x - a; d = |w - (w . dir) dir|; "

@@ -4,17 +4,17 @@ Units are metres. Every pose is model-to-camera, ``x_c = R x_m + t``, given as r
 ``R (..., 3, 3)`` and translation ``t (..., 3)``; leading axes broadcast, which is how the
 hypothesis-by-ground-truth matrices of the symmetric losses are built. Each per-item loss is
 a *mean* over its points (the paper writes sums; a mean keeps the unit metres and does not
-change the minimiser); the totals then *sum* the items with weight 1, as Eqs. (4), (8) and
-(10) do.
+change the minimiser); the totals then *sum* the items with weight 1, as Eqs. (4), (7) and
+(9) do. Equation numbers count the paper's numbered equations in order (its LaTeX source).
 
-* :func:`point_to_point` - Eq. (1), the dense group loss (and the benefit of Eq. (7)).
+* :func:`point_to_point` - Eq. (1), the dense group loss (and the benefit of Eq. (6)).
 * :func:`point_to_plane` - Eq. (2), planar patches.
 * :func:`point_to_axis` - Eq. (3), cylindrical patches.
 * :func:`assign_hypotheses`, :func:`assigned_sum`, :func:`best_match`, :func:`best_of` -
-  discrete symmetry: "back-propagate with all" (Eqs. (6)-(8)) and the "with the best" baseline.
+  discrete symmetry: "back-propagate with all" (Eqs. (5)-(7)) and the "with the best" baseline.
   :func:`stablepose_loss` matches on detached costs and differentiates the matched pairs only.
-* :func:`axis_rotation_loss` - Eq. (9), continuous symmetry.
-* :func:`stablepose_loss` - Eqs. (4), (8), (10) over a batch, with the fallbacks.
+* :func:`axis_rotation_loss` - Eq. (8), continuous symmetry.
+* :func:`stablepose_loss` - Eqs. (4), (7), (9) over a batch, with the fallbacks.
 """
 
 from __future__ import annotations
@@ -152,7 +152,7 @@ def point_to_axis(R_pred, t_pred, R_gt, t_gt, points, axis_point, axis_dir, radi
 
 def axis_rotation_loss(axis_point, axis_dir, axis_point_gt, axis_dir_gt, points,
                        n_angles: int = 16) -> torch.Tensor:
-    """Eq. (9): mean over ``theta = k 2 pi / n_angles``, ``k = 1..n_angles`` (the paper's
+    """Eq. (8): mean over ``theta = k 2 pi / n_angles``, ``k = 1..n_angles`` (the paper's
     ``k pi / 8`` for 16), of the mean distance between points rotated by theta about the
     predicted and about the true axis.
 
@@ -183,9 +183,9 @@ def axis_rotation_loss(axis_point, axis_dir, axis_point_gt, axis_dir_gt, points,
 
 @torch.no_grad()
 def assign_hypotheses(cost: torch.Tensor, n_valid: torch.Tensor) -> torch.Tensor:
-    """Optimal one-to-one matching of hypotheses to symmetric ground truths (Eq. (6)).
+    """Optimal one-to-one matching of hypotheses to symmetric ground truths (Eq. (5)).
 
-    The paper maximises a "benefit" it defines as a point-wise error (Eq. (7)); a larger
+    The paper maximises a "benefit" it defines as a point-wise error (Eq. (6)); a larger
     error must mean a *smaller* benefit, so we minimise the error with the Hungarian method
     (``scipy.optimize.linear_sum_assignment``), on detached values.
 
@@ -211,7 +211,7 @@ def assign_hypotheses(cost: torch.Tensor, n_valid: torch.Tensor) -> torch.Tensor
 
 
 def assigned_sum(cost: torch.Tensor, perm: torch.Tensor) -> torch.Tensor:
-    """Eq. (8): sum of ``cost[..., m, perm[m]]`` over the matched hypotheses; (..., H, H) ->
+    """Eq. (7): sum of ``cost[..., m, perm[m]]`` over the matched hypotheses; (..., H, H) ->
     (...). Slots with ``perm == -1`` add nothing."""
     picked = torch.gather(cost, -1, perm.clamp_min(0)[..., None])[..., 0]
     return torch.where(perm >= 0, picked, torch.zeros_like(picked)).sum(dim=-1)
@@ -306,7 +306,7 @@ def _patch_cost(R, t, R_gt, t_gt, points, point, direction, radius, cylinder):
 
 
 def _symmetric_loss(cost_fn, quat, t, R_gt, t_gt, n_poses, symmetric: str):
-    """Eq. (8) (``"all"``) or the baseline (``"best"``) for hypotheses against symmetric truths.
+    """Eq. (7) (``"all"``) or the baseline (``"best"``) for hypotheses against symmetric truths.
 
     The matching needs the cost of every hypothesis against every ground truth, but the loss
     is the sum over the matched pairs only, so the full (..., H, K) matrix is computed without
@@ -349,11 +349,11 @@ def stablepose_loss(output: NetworkOutput, batch: PatchBatch, targets: PoseTarge
 
     Per object, by symmetry class (weights 1, as in the paper):
 
-    * none / discrete (Eqs. (4), (8)): for every stable group, the point-to-point loss of its
+    * none / discrete (Eqs. (4), (7)): for every stable group, the point-to-point loss of its
       ``n_poses`` hypotheses against the ``n_poses`` symmetric ground truths
       ``T_gt T^S_k``, matched optimally (asymmetric objects: one hypothesis, one truth); for
       every patch, the point-to-plane or point-to-axis loss, matched the same way.
-    * continuous (Eq. (10)): the axis loss of every stable group, plus the patch losses
+    * continuous (Eq. (9)): the axis loss of every stable group, plus the patch losses
       against the one given ground truth (patches of a surface of revolution - planes
       normal to the axis, coaxial cylinders - give the same loss for every equivalent pose).
     * fallbacks: the object head (whole-cloud feature) and the context head use the same
@@ -371,7 +371,7 @@ def stablepose_loss(output: NetworkOutput, batch: PatchBatch, targets: PoseTarge
         fallbacks_on_all: see above; False trains a fallback head only on routed objects.
         n_angles: angles of the continuous axis loss.
         axis_center_weight: weight of an extra term ``|c_pred - c_gt|`` (metres) for
-            continuous objects. Eq. (9) leaves the axis point free to slide along the axis,
+            continuous objects. Eq. (8) leaves the axis point free to slide along the axis,
             yet inference takes ``t = c``; 0 (the default) is the paper as written.
 
     Returns:
@@ -439,7 +439,7 @@ def stablepose_loss(output: NetworkOutput, batch: PatchBatch, targets: PoseTarge
             c, a, pts = axis_c[r][view], axis_a[r][view], posed[r][view]
             rot = axis_rotation_loss(axis_point[r], axis_dir[r], c, a, pts, n_angles)
             if bool(flip[r].any()):
-                # Eq. (9) is signed: a rotation about -a is the inverse one. For an object
+                # Eq. (8) is signed: a rotation about -a is the inverse one. For an object
                 # whose symmetries reverse the axis, -a is as right as a: take the better.
                 reversed_ = axis_rotation_loss(axis_point[r], -axis_dir[r], c, a, pts, n_angles)
                 rot = torch.where(flip[r][view], torch.minimum(rot, reversed_), rot)

@@ -310,7 +310,7 @@ def test_group_size_and_context_switch():
 
 def test_axis_loss_ignores_the_axis_sign_only_for_flip_symmetric_objects(data):
     """A reversed predicted axis costs nothing when the object's symmetries reverse its axis
-    (axis_flip), and is penalised otherwise (Eq. 9 is signed)."""
+    (axis_flip), and is penalised otherwise (Eq. 8 is signed)."""
     batch, targets = data
     out = _truth_output(batch, targets)
     flipped = replace(out, group_axis_dir=-out.group_axis_dir,
