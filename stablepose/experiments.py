@@ -1031,12 +1031,13 @@ def _md_table(rows: Sequence[dict], seconds: bool) -> str:
 
 def format_table(rows: Sequence[dict], seconds: bool = True) -> str:
     """A plain-text table of :func:`reproduce`'s ``main`` or ``ablation`` rows (for the CLI)."""
-    head = f"{'method':32s} {'n':>4s} {'ADI':>6s} {'VSD':>6s}" + (
+    width = max([len("method"), *(len(r["label"]) for r in rows)])
+    head = f"{'method':{width}s} {'n':>4s} {'ADI':>6s} {'VSD':>6s}" + (
         f" {'s/obj':>6s} {'AR_MSSD':>7s}" if seconds else "")
     head += f" | {'paper ADI':>9s} {'paper VSD':>9s}"
     lines = [head, "-" * len(head)]
     for r in rows:
-        line = f"{r['label'][:32]:32s} {r['n_targets']:>4d} {r['adi']:>6s} {r['vsd']:>6s}"
+        line = f"{r['label']:{width}s} {r['n_targets']:>4d} {r['adi']:>6s} {r['vsd']:>6s}"
         if seconds:
             line += f" {r['seconds']:>6s} {r['ar_mssd']:>7s}"
         line += f" | {r['paper_adi'] or '-':>9s} {r['paper_vsd'] or '-':>9s}"

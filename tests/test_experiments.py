@@ -352,3 +352,11 @@ def test_cli_reproduce_prints_the_tables(reproduced, capsys, monkeypatch):
     printed = capsys.readouterr().out
     assert first["report"] in printed and "Drost-PPF" in printed
     assert calls["profile"] == "tiny" and calls["progress"] is False
+
+
+def test_format_table_keeps_long_labels_whole_and_aligned(reproduced):
+    _, first, _ = reproduced
+    lines = experiments.format_table(first["main"]).splitlines()
+    assert experiments.ICP_LABEL in "\n".join(lines)
+    # Every row's "|" sits in the column of the header's.
+    assert len({line.index("|") for line in lines if "|" in line}) == 1
