@@ -177,6 +177,24 @@ def test_models_folder_instead_of_library(tmp_path):
     with pytest.raises(ValueError, match="point cloud"):
         generate(tmp_path / "bad2", "tiny", models=tmp_path / "cloud" / "models",
                  progress=False)
+    # A failed start writes nothing, so the corrected call can use the same folder.
+    assert not (tmp_path / "bad").exists() and not (tmp_path / "bad2").exists()
+
+
+def test_refuses_a_folder_it_did_not_generate(tmp_path):
+    """A BOP dataset without the kit's dataset.json is someone's data: never overwrite it."""
+    bop.write_models(tmp_path / "theirs", {1: make_part("tube").mesh}, extra={1: {"name": "MINE"}})
+    before = _digests(tmp_path / "theirs")
+    with pytest.raises(ValueError, match="no dataset.json"):
+        generate(tmp_path / "theirs", "tiny", progress=False)
+    assert _digests(tmp_path / "theirs") == before
+
+
+@pytest.mark.parametrize("seed", [-1, 1.5, True])
+def test_bad_seed_is_refused_before_anything_is_written(tmp_path, seed):
+    with pytest.raises(ValueError, match="seed: expected a non-negative integer"):
+        generate(tmp_path / "out", "tiny", seed=seed, progress=False)
+    assert not (tmp_path / "out").exists()
 
 
 def test_tiny_dataset_passes_an_independent_bop_check(tiny_dataset):

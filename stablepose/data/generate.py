@@ -203,14 +203,17 @@ def generate(out, preset: str = "tiny", seed: int = 0, models=None, workers: int
         The content of ``out/dataset.json``.
 
     Raises:
-        ValueError: unknown preset, bad ``workers``, or ``out`` holds a dataset made with
-            other settings.
+        ValueError: unknown preset, bad ``workers`` or ``seed``, a bad ``models`` folder, or
+            ``out`` holds a dataset made with other settings or files of something else.
     """
     if preset not in PRESETS:
         raise ValueError(f"preset: expected one of {sorted(PRESETS)}, found {preset!r}")
     if int(workers) < 1:
         raise ValueError(f"workers: expected at least 1, found {workers}")
+    if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
+        raise ValueError(f"seed: expected a non-negative integer, found {seed!r}")
     spec, out = PRESETS[preset], Path(out)
+    parts = load_parts(models)  # a bad --models folder fails here, before anything is written
     camera = Camera.tless_primesense().scaled(spec.image_scale)
     config = {"kit_version": __version__, "preset": asdict(spec), "seed": int(seed),
               "models": ("builtin" if models is None
@@ -227,9 +230,13 @@ def generate(out, preset: str = "tiny", seed: int = 0, models=None, workers: int
                              f"(preset {found.get('config', {}).get('preset', {}).get('name')}, "
                              f"seed {found.get('config', {}).get('seed')}); choose another --out")
     else:
+        if out.is_dir() and any(out.iterdir()):
+            # Resuming removes unfinished scene folders and rewrites models/: never do that
+            # to files the kit did not write.
+            raise ValueError(f"{out}: the folder holds files but no dataset.json, so it is not "
+                             f"a dataset this kit generated; choose an empty or new --out")
         bop.atomic_write_bytes(meta_path, _dataset_json({"complete": False, "config": config}))
 
-    parts = load_parts(models)
     bop.write_models(out, {p.obj_id: p.mesh for p in parts},
                      {p.obj_id: {"symmetries_discrete": p.symmetries_discrete,
                                  "symmetries_continuous": p.symmetries_continuous}
