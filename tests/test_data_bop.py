@@ -151,7 +151,11 @@ _SCENE = "test/000003"
     (f"{_SCENE}/scene_camera.json", lambda d: d["2"].pop("depth_scale"), "depth_scale"),
     (f"{_SCENE}/scene_camera.json", lambda d: d["2"].update(cam_K=[1, 2]), "cam_K"),
     (f"{_SCENE}/scene_gt_info.json", lambda d: d["7"][0].pop("visib_fract"), "visib_fract"),
+    (f"{_SCENE}/scene_gt.json",
+     lambda d: d["7"][0].update(cam_R_m2c=[2 * v for v in d["7"][0]["cam_R_m2c"]]), "cam_R_m2c"),
+    (f"{_SCENE}/scene_camera.json", lambda d: d["2"].update(depth_scale=0), "depth_scale"),
     ("models/models_info.json", lambda d: d["2"].pop("diameter"), "diameter"),
+    ("models/models_info.json", lambda d: d["2"].update(diameter=-50), "diameter"),
     ("models/models_info.json", lambda d: d["1"]["symmetries_discrete"][0].pop(),
      "symmetries_discrete"),
     ("models/models_info.json", lambda d: d["2"]["symmetries_continuous"][0].pop("axis"),
@@ -226,6 +230,16 @@ def test_results_round_trip(tmp_path):
     path.write_text("scene_id,im_id,obj_id,score,R,t,time\n1,2,3,0.5,1 0 0,1 2 3,1\n")
     with pytest.raises(ValueError, match="line 2.*'R'"):
         bop.read_results(path)
+    path.write_text("scene_id,im_id,obj_id,score,R,t,time\n1,2,3,0.5,2 0 0 0 2 0 0 0 2,1 2 3,1\n")
+    with pytest.raises(ValueError, match="line 2: R: rotation part is not a rotation"):
+        bop.read_results(path)
+    path.write_text("scene_id,im_id,obj_id,score,R,t,time\n1,2,3,nan,1 0 0 0 1 0 0 0 1,1 2 3,1\n")
+    with pytest.raises(ValueError, match="line 2: key 'score'"):
+        bop.read_results(path)
+    scaled = bop.PoseResult(1, 2, 3, 0.5, np.diag([2.0, 2.0, 2.0, 1.0]))
+    with pytest.raises(ValueError, match=r"results\[0\].T_m2c"):
+        bop.write_results(tmp_path / "bad.csv", [scaled])
+    assert not (tmp_path / "bad.csv").exists()
 
 
 # -- real frames -----------------------------------------------------------------------

@@ -47,7 +47,7 @@ from scipy.spatial import ConvexHull
 from scipy.spatial.distance import pdist
 
 from stablepose.camera import Camera
-from stablepose.geometry import make_transform, split_transform
+from stablepose.geometry import check_rigid, make_transform, split_transform
 
 __all__ = [
     "Frame",
@@ -207,6 +207,20 @@ def _numbers(value, length: int, what: str) -> np.ndarray:
     return arr
 
 
+#: BOP files store rotations rounded to a few digits; a rotation block further than this from
+#: orthonormal (max |R^T R - I|) is a malformed file, e.g. a scaled or mis-ordered matrix.
+ROTATION_TOLERANCE = 1e-3
+
+
+def _pose(R: np.ndarray, t: np.ndarray, where: str, key: str) -> np.ndarray:
+    """The 4x4 pose of a file's rotation (9,) and translation (3,) (metres), checked rigid."""
+    T = make_transform(R.reshape(3, 3), t)
+    try:
+        return check_rigid(T, key, tol=ROTATION_TOLERANCE)
+    except ValueError as err:
+        raise ValueError(f"{where}: {err}") from None
+
+
 def _get(entry: Mapping, key: str, where: str, length: int | None = None):
     """``entry[key]`` with an error naming the file/entry and key when missing or mis-sized.
 
@@ -256,6 +270,9 @@ def read_models_info(path) -> dict[int, dict]:
                 if k not in ("diameter", *_BBOX_KEYS, "symmetries_discrete",
                              "symmetries_continuous")}
         info["diameter"] = float(_get(entry, "diameter", where, 1)[0]) / MM
+        if not info["diameter"] > 0:
+            raise ValueError(f"{where}: key 'diameter' must be positive (mm), found "
+                             f"{info['diameter'] * MM}")
         for k in _BBOX_KEYS:
             if k in entry:
                 info[k] = float(_get(entry, k, where, 1)[0]) / MM
@@ -509,6 +526,9 @@ class BopDataset:
             where = f"{path} image {key}"
             K = _get(entry, "cam_K", where, 9).reshape(3, 3)
             scale = float(_get(entry, "depth_scale", where, 1)[0])
+            if not scale > 0:
+                raise ValueError(f"{where}: key 'depth_scale' must be positive (mm per depth "
+                                 f"unit), found {scale}")
             cams[int(key)] = (K, scale)
         path = folder / "scene_gt.json"
         known = (set(self.models_info) if (self.models_dir / "models_info.json").is_file()
@@ -521,9 +541,9 @@ class BopDataset:
                 if known is not None and obj_id not in known:
                     raise ValueError(f"{where}: key 'obj_id' = {obj_id} has no model in "
                                      f"{self.models_dir / 'models_info.json'}")
-                R = _get(entry, "cam_R_m2c", where, 9).reshape(3, 3)
+                R = _get(entry, "cam_R_m2c", where, 9)
                 t = _get(entry, "cam_t_m2c", where, 3) / MM
-                inst.append((obj_id, make_transform(R, t)))
+                inst.append((obj_id, _pose(R, t, where, "cam_R_m2c")))
             gts[int(key)] = inst
         path = folder / "scene_gt_info.json"
         if path.is_file():
@@ -730,8 +750,10 @@ def write_results(path, results: Iterable[PoseResult]) -> None:
     buf = io.StringIO()
     writer = csv.writer(buf, lineterminator="\n")
     writer.writerow(_CSV_HEADER)
-    for r in results:
-        R, t = split_transform(r.T_m2c)
+    for i, r in enumerate(results):
+        R, t = split_transform(check_rigid(r.T_m2c, f"results[{i}].T_m2c"))
+        if not np.isfinite(r.score):
+            raise ValueError(f"results[{i}].score: expected a finite number, found {r.score}")
         writer.writerow([int(r.scene_id), int(r.im_id), int(r.obj_id), repr(float(r.score)),
                          " ".join(repr(float(v)) for v in R.ravel()),
                          " ".join(repr(float(v) * MM) for v in t), repr(float(r.time))])
@@ -761,6 +783,8 @@ def read_results(path) -> list[PoseResult]:
             if R.shape != (9,) or t.shape != (3,):
                 raise ValueError(f"{where}: key 'R' needs 9 numbers and 't' 3, found "
                                  f"{R.size} and {t.size}")
-            out.append(PoseResult(*ids, score=score,
-                                  T_m2c=make_transform(R.reshape(3, 3), t / MM), time=time))
+            if not np.isfinite(score):
+                raise ValueError(f"{where}: key 'score' must be a finite number, found {score}")
+            out.append(PoseResult(*ids, score=score, T_m2c=_pose(R, t / MM, where, "R"),
+                                  time=time))
     return out
