@@ -1,4 +1,4 @@
-"""Object samples: crops, symmetry sets, skips and the disk cache."""
+"""Object samples: crops, symmetry sets and skips."""
 
 from __future__ import annotations
 
@@ -11,12 +11,7 @@ from conftest import assert_close
 from stablepose import geometry
 from stablepose.camera import Camera, depth_to_points
 from stablepose.data import bop
-from stablepose.data.samples import (
-    CACHE_VERSION,
-    SampleCache,
-    SampleParams,
-    samples_from_frame,
-)
+from stablepose.data.samples import samples_from_frame
 from stablepose.data.symmetry import symmetry_transforms
 
 
@@ -138,41 +133,3 @@ def test_skips_are_reported_not_crashes(small_root):
     assert s.symmetry_class == "none" and s.visib_fract == 1.0
     assert s.patch_labels.shape == s.valid.shape
     assert np.all(s.patch_labels[s.valid] >= 0) and np.all(s.patch_labels[:4] == -1)
-
-
-def _same(a, b):
-    for k in ("scene_id", "im_id", "gt_index", "obj_id", "offset", "diameter",
-              "symmetry_class", "visib_fract"):
-        assert getattr(a, k) == getattr(b, k), k
-    for k in ("points", "normals", "valid", "K", "T_m2c", "model_points", "symmetries",
-              "patch_labels"):
-        x, y = getattr(a, k), getattr(b, k)
-        assert x.dtype == y.dtype and np.array_equal(x, y, equal_nan=x.dtype.kind == "f"), k
-
-
-def test_cache_round_trip(small_root, tmp_path, monkeypatch):
-    ds = bop.BopDataset(small_root)
-    cache = SampleCache(tmp_path / "cache", ds)
-    skipped = []
-    first = cache.samples(0, 0, skipped=skipped)
-    assert len(first) == 1 and len(skipped) == 3
-    assert cache.path(0, 0, 0).is_file()
-    _same(first[0], samples_from_frame(ds, 0, 0)[0])
-
-    # A second cache object on the same folder reads the files and never recomputes.
-    import stablepose.data.samples as samples_module
-
-    def fail(*args, **kwargs):
-        raise AssertionError("recomputed instead of read from the cache")
-
-    monkeypatch.setattr(samples_module, "samples_from_frame", fail)
-    again, skipped_again = SampleCache(tmp_path / "cache", ds), []
-    second = again.samples(0, 0, skipped=skipped_again)
-    _same(first[0], second[0])
-    assert skipped_again == [tuple(s) for s in skipped]
-    assert list(again.all_samples())[0].gt_index == 0
-    monkeypatch.undo()
-
-    with pytest.raises(ValueError, match="cache.json"):
-        SampleCache(tmp_path / "cache", ds, SampleParams(margin_px=8))
-    assert CACHE_VERSION >= 1

@@ -12,30 +12,22 @@ instances that cannot make a sample:
 - ``"empty mask_visib"``: no visible pixel at all (fully occluded or outside the image);
 - ``"few valid pixels"``: fewer than ``min_valid_px`` visible pixels with depth and a normal.
 
-``SampleCache`` stores samples on disk, one ``.npz`` per instance, so that training reads
-them instead of recomputing crops and normals every epoch.
+Training does not crop every epoch: :func:`stablepose.prepare.prepare_dataset` caches what it
+derives from the samples on disk.
 """
 
 from __future__ import annotations
 
-import hashlib
-import io
-import json
 import math
 from dataclasses import asdict, dataclass
-from pathlib import Path
 
 import numpy as np
 
 from stablepose.camera import depth_to_points, organized_normals
-from stablepose.data.bop import BopDataset, Frame, atomic_write_bytes
+from stablepose.data.bop import BopDataset, Frame
 from stablepose.data.symmetry import symmetry_transforms
 
-__all__ = ["ObjectSample", "SampleParams", "crop_object", "samples_from_frame",
-           "SampleCache", "CACHE_VERSION"]
-
-#: Bumped whenever what a sample holds or how it is computed changes; old files are redone.
-CACHE_VERSION = 1
+__all__ = ["ObjectSample", "SampleParams", "crop_object", "samples_from_frame"]
 
 
 @dataclass
@@ -218,115 +210,3 @@ def samples_from_frame(dataset: BopDataset, scene_id: int, im_id: int,
 def _skip(skipped: list | None, gt_index: int, reason: str) -> None:
     if skipped is not None:
         skipped.append((gt_index, reason))
-
-
-# ---------------------------------------------------------------------------------------
-# Disk cache
-# ---------------------------------------------------------------------------------------
-
-_ARRAYS = ("points", "normals", "valid", "K", "T_m2c", "model_points", "symmetries")
-
-
-class SampleCache:
-    """Samples of one dataset split, cached on disk as one ``.npz`` per instance.
-
-    Layout: ``root/cache.json`` (version, dataset, split, params), then per frame
-    ``root/SCENEID/IMID_GTID.npz`` for each sample and ``root/SCENEID/IMID.json`` listing
-    the frame's samples and skips. The frame index is written last, so a frame counts as
-    cached only once all its samples are on disk; every file is written atomically.
-
-    Args:
-        root: cache folder (created if needed).
-        dataset: the dataset whose samples are cached.
-        params: sample parameters; a folder built with other parameters, another dataset or
-            an older ``CACHE_VERSION`` is refused with a ValueError (use a new folder).
-    """
-
-    def __init__(self, root, dataset: BopDataset, params: SampleParams | None = None):
-        self.root = Path(root)
-        self.dataset = dataset
-        self.params = params or SampleParams()
-        self.meta = {"version": CACHE_VERSION, "dataset": str(Path(dataset.root).resolve()),
-                     "split": dataset.split, "params": asdict(self.params)}
-        meta_path = self.root / "cache.json"
-        if meta_path.is_file():
-            found = json.loads(meta_path.read_text())
-            if found != self.meta:
-                raise ValueError(f"{meta_path}: this cache was built with {found}, not "
-                                 f"{self.meta}; use another cache folder or delete it")
-        else:
-            atomic_write_bytes(meta_path, json.dumps(self.meta, sort_keys=True).encode())
-        self._tag = hashlib.sha256(json.dumps(self.meta, sort_keys=True).encode()).hexdigest()
-
-    def path(self, scene_id: int, im_id: int, gt_index: int) -> Path:
-        return self.root / f"{int(scene_id):06d}" / f"{int(im_id):06d}_{int(gt_index):06d}.npz"
-
-    def _index_path(self, scene_id: int, im_id: int) -> Path:
-        return self.root / f"{int(scene_id):06d}" / f"{int(im_id):06d}.json"
-
-    def save(self, sample: ObjectSample) -> Path:
-        """Write one sample atomically; returns its path."""
-        buf = io.BytesIO()
-        arrays = {k: getattr(sample, k) for k in _ARRAYS}
-        if sample.patch_labels is not None:
-            arrays["patch_labels"] = sample.patch_labels
-        # Compressed: crops are mostly NaN outside the object; ~4x smaller, ~1 ms more to load.
-        np.savez_compressed(buf, version=CACHE_VERSION, tag=self._tag,
-                            ids=np.array([sample.scene_id, sample.im_id, sample.gt_index,
-                                          sample.obj_id]),
-                            offset=np.array(sample.offset), diameter=sample.diameter,
-                            visib_fract=sample.visib_fract, symmetry_class=sample.symmetry_class,
-                            **arrays)
-        path = self.path(sample.scene_id, sample.im_id, sample.gt_index)
-        atomic_write_bytes(path, buf.getvalue())
-        return path
-
-    def load(self, scene_id: int, im_id: int, gt_index: int) -> ObjectSample | None:
-        """The cached sample, or None if absent or written by another version/parameters."""
-        path = self.path(scene_id, im_id, gt_index)
-        if not path.is_file():
-            return None
-        with np.load(path, allow_pickle=False) as z:
-            if int(z["version"]) != CACHE_VERSION or str(z["tag"]) != self._tag:
-                return None
-            scene, im, gt, obj = (int(v) for v in z["ids"])
-            return ObjectSample(
-                scene_id=scene, im_id=im, gt_index=gt, obj_id=obj,
-                offset=tuple(int(v) for v in z["offset"]), diameter=float(z["diameter"]),
-                visib_fract=float(z["visib_fract"]), symmetry_class=str(z["symmetry_class"]),
-                patch_labels=z["patch_labels"] if "patch_labels" in z.files else None,
-                **{k: z[k] for k in _ARRAYS})
-
-    def samples(self, scene_id: int, im_id: int, skipped: list | None = None
-                ) -> list[ObjectSample]:
-        """The frame's samples: read from the cache, or computed, written and returned."""
-        index_path = self._index_path(scene_id, im_id)
-        if index_path.is_file():
-            index = json.loads(index_path.read_text())
-            if index.get("tag") == self._tag:
-                loaded = [self.load(scene_id, im_id, g) for g in index["kept"]]
-                if all(s is not None for s in loaded):
-                    if skipped is not None:
-                        skipped.extend((g, r) for g, r in index["skipped"])
-                    return loaded
-        skips: list = []
-        out = samples_from_frame(self.dataset, scene_id, im_id, self.params, skipped=skips)
-        for sample in out:
-            self.save(sample)
-        atomic_write_bytes(index_path, json.dumps(
-            {"tag": self._tag, "kept": [s.gt_index for s in out],
-             "skipped": [list(s) for s in skips]}, sort_keys=True).encode())
-        if skipped is not None:
-            skipped.extend(skips)
-        return out
-
-    def all_samples(self, scene_ids=None, progress: bool = False):
-        """Iterate over the samples of every frame (of ``scene_ids``, default all scenes)."""
-        frames = [(s, i) for s in (scene_ids or self.dataset.scene_ids())
-                  for i in self.dataset.image_ids(s)]
-        if progress:
-            from tqdm import tqdm
-
-            frames = tqdm(frames, desc="samples", unit="frame")
-        for scene_id, im_id in frames:
-            yield from self.samples(scene_id, im_id)
