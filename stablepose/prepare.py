@@ -39,9 +39,12 @@ slide along the axis, which the axis loss does not see).
 Cache. :func:`prepare_dataset` writes one ``.npz`` per sample under
 ``DATA/prepared/SPLIT/TAG/SCENEID/IMID_GTID.npz`` (atomic writes) and a per-frame index
 ``IMID.json`` written last, where ``TAG`` is a hash of every setting that changes a record
-(:class:`PrepareSettings`, the sample and patch parameters, the profile's point counts and
-``CACHE_VERSION``): changing the profile, strategy or group size re-prepares into another
-folder, and a killed run resumes frame by frame.
+(:class:`PrepareSettings`, the sample and patch parameters, the profile's point counts, the
+dataset's models and ``CACHE_VERSION``): changing the profile, strategy or group size
+re-prepares into another folder, and a killed run resumes frame by frame. Each index records
+the frame's :meth:`~stablepose.data.bop.BopDataset.frame_digest`, so an edited or replaced
+frame is prepared again; ``frames.json``, written at the end, lists the frames the split has
+now, and only those are served.
 """
 
 from __future__ import annotations
@@ -55,7 +58,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from stablepose.data.bop import BopDataset, atomic_write_bytes
+from stablepose.data.bop import BopDataset, atomic_write_bytes, models_digest
 from stablepose.data.samples import ObjectSample, SampleParams, samples_from_frame
 from stablepose.geometry import matrix_to_quat
 from stablepose.groups import STRATEGIES, sample_groups
@@ -380,11 +383,12 @@ def prepare_sample(sample: ObjectSample, profile: NetworkProfile | str = "cpu",
 # ---------------------------------------------------------------------------------------
 
 def _tag(settings: PrepareSettings, sample_params: SampleParams,
-         patch_params: PatchParams) -> str:
+         patch_params: PatchParams, models: str) -> str:
     p = get_profile(settings.profile)
     key = {"version": CACHE_VERSION, "settings": asdict(settings),
            "sample_params": asdict(sample_params), "patch_params": asdict(patch_params),
-           "points": [p.n_patch_points, p.n_object_points, p.n_model_points, p.n_loss_points]}
+           "points": [p.n_patch_points, p.n_object_points, p.n_model_points, p.n_loss_points],
+           "models": models}
     return hashlib.sha256(json.dumps(key, sort_keys=True).encode()).hexdigest()[:16]
 
 
@@ -412,19 +416,21 @@ def prepare_dataset(data_dir, split: str, settings: PrepareSettings, *,
     if sample_params.n_model_points < p.n_model_points:
         sample_params = replace(sample_params, n_model_points=p.n_model_points)
     patch_params = patch_params or PatchParams()
-    tag = _tag(settings, sample_params, patch_params)
+    models = models_digest(dataset.models_dir)
+    tag = _tag(settings, sample_params, patch_params, models)
     root = Path(data_dir) / "prepared" / split / tag
     atomic_write_bytes(root / "settings.json", json.dumps(
         {"version": CACHE_VERSION, "tag": tag, "settings": asdict(settings),
-         "sample_params": asdict(sample_params), "patch_params": asdict(patch_params)},
-        indent=2, sort_keys=True).encode())
+         "sample_params": asdict(sample_params), "patch_params": asdict(patch_params),
+         "models_sha256": models}, indent=2, sort_keys=True).encode())
     frames = [(s, i) for s in dataset.scene_ids() for i in dataset.image_ids(s)]
     from tqdm import tqdm
 
     for scene_id, im_id in tqdm(frames, desc=f"prepare {split}", unit="frame",
                                 disable=not progress):
         index = root / f"{scene_id:06d}" / f"{im_id:06d}.json"
-        if index.is_file():
+        source = dataset.frame_digest(scene_id, im_id)
+        if index.is_file() and json.loads(index.read_text()).get("source") == source:
             continue
         skipped: list = []
         kept = []
@@ -433,7 +439,10 @@ def prepare_dataset(data_dir, split: str, settings: PrepareSettings, *,
             record = record_from_sample(sample, settings, patch_params)
             atomic_write_bytes(_record_path(root, *record.ids), record.to_bytes())
             kept.append(record.gt_index)
-        atomic_write_bytes(index, json.dumps({"kept": kept, "skipped": skipped}).encode())
+        atomic_write_bytes(index, json.dumps({"kept": kept, "skipped": skipped,
+                                              "source": source}).encode())
+    # Written last: the frames of the split as it is now (a removed scene drops out).
+    atomic_write_bytes(root / "frames.json", json.dumps(frames).encode())
     return root
 
 
@@ -463,13 +472,13 @@ class PreparedDataset(torch.utils.data.Dataset):
         self.keys = [tuple(map(int, k)) for k in (self._all_keys() if keys is None else keys)]
 
     def _all_keys(self) -> list[tuple[int, int, int]]:
-        if not (self.root / "settings.json").is_file():
-            raise FileNotFoundError(f"{self.root}: not a prepared cache (no settings.json); "
-                                    f"run prepare_dataset first")
+        manifest = self.root / "frames.json"
+        if not manifest.is_file():
+            raise FileNotFoundError(f"{self.root}: not a complete prepared cache (no "
+                                    f"frames.json); run prepare_dataset first")
         keys = []
-        for index in sorted(self.root.glob("*/*.json")):
-            im_id = int(index.stem)
-            scene_id = int(index.parent.name)
+        for scene_id, im_id in json.loads(manifest.read_text()):
+            index = self.root / f"{scene_id:06d}" / f"{im_id:06d}.json"
             keys += [(scene_id, im_id, g) for g in json.loads(index.read_text())["kept"]]
         return keys
 

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import shutil
 
 import numpy as np
 import pytest
@@ -143,6 +144,38 @@ def test_cache_is_reused_keyed_and_resumable(data_dir, cache):
     index.unlink()
     prepare_dataset(data_dir, TRAIN_SPLIT, SETTINGS)
     assert json.loads(index.read_text())["kept"] == kept
+
+
+def test_cache_follows_edits_and_removals_of_the_dataset(data_dir, cache, tmp_path):
+    root = tmp_path / "data"
+    shutil.copytree(data_dir, root)
+    first = prepare_dataset(root, TRAIN_SPLIT, SETTINGS)
+    keys = PreparedDataset(first, "tiny").keys
+    scene, im, gt = keys[0]
+
+    def indices():
+        return {f.relative_to(first): f.read_text() for f in first.glob("*/*.json")}
+
+    before = indices()
+    # Move one object by 5 mm in scene_gt.json: only its frame is prepared again.
+    gt_path = root / TRAIN_SPLIT / f"{scene:06d}" / "scene_gt.json"
+    annotations = json.loads(gt_path.read_text())
+    annotations[str(im)][gt]["cam_t_m2c"][0] += 5.0
+    gt_path.write_text(json.dumps(annotations))
+    assert prepare_dataset(root, TRAIN_SPLIT, SETTINGS) == first
+    after = indices()
+    edited = [index for index in before if before[index] != after[index]]
+    assert [str(index) for index in edited] == [f"{scene:06d}/{im:06d}.json"]
+    moved = PreparedDataset(first, "tiny").record(0).T_m2c[0, 3]
+    assert_close(moved - PreparedDataset(cache, "tiny").record(0).T_m2c[0, 3], 0.005,
+                 atol=1e-9, what="edited translation")
+    # Remove a scene: its samples are no longer served.
+    last = keys[-1][0]
+    assert last != scene
+    shutil.rmtree(root / TRAIN_SPLIT / f"{last:06d}")
+    prepare_dataset(root, TRAIN_SPLIT, SETTINGS)
+    served = PreparedDataset(first, "tiny").keys
+    assert served == [k for k in keys if k[0] != last]
 
 
 def test_collate_pads_and_the_network_runs(cache, torch_one_thread):

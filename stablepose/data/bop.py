@@ -32,6 +32,7 @@ half-written file under a final name.
 from __future__ import annotations
 
 import csv
+import hashlib
 import io
 import json
 import os
@@ -61,6 +62,7 @@ __all__ = [
     "read_models_info",
     "load_model",
     "model_info_from_points",
+    "models_digest",
     "symmetry_class",
     "sample_surface",
     "write_results",
@@ -433,6 +435,19 @@ def sample_surface(geometry, n: int, seed) -> np.ndarray:
 # Reading a dataset
 # ---------------------------------------------------------------------------------------
 
+#: The per-instance image folders of a scene: BOP's masks and the kit's patch labels.
+_INSTANCE_IMAGES = ("mask", "mask_visib", "patch")
+
+
+def models_digest(models_dir) -> str:
+    """sha256 (hex) over a models folder's models_info.json and PLY files (names and bytes)."""
+    digest = hashlib.sha256()
+    for path in sorted(Path(models_dir).glob("*")):
+        if path.name == "models_info.json" or path.suffix == ".ply":
+            digest.update(path.name.encode() + b"\0" + path.read_bytes())
+    return digest.hexdigest()
+
+
 class BopDataset:
     """A BOP dataset split on disk, read lazily.
 
@@ -557,13 +572,39 @@ class BopDataset:
         self._scenes[scene_id] = {"dir": folder, "camera": cams, "gt": gts, "info": infos}
         return self._scenes[scene_id]
 
-    def frame(self, scene_id: int, im_id: int) -> Frame:
-        """Load one image: depth (metres), camera, and its ground-truth instances."""
+    def _image_entry(self, scene_id: int, im_id: int) -> tuple[dict, Path, int]:
+        """The scene's parsed annotations, its folder and the image id, checked to exist."""
         scene = self._scene(scene_id)
         folder, im_id = scene["dir"], int(im_id)
         if im_id not in scene["camera"]:
             raise ValueError(f"{folder / 'scene_camera.json'}: no image {im_id}; images: "
                              f"{self.image_ids(scene_id)[:10]}...")
+        return scene, folder, im_id
+
+    def frame_digest(self, scene_id: int, im_id: int) -> str:
+        """sha256 (hex) of everything :meth:`frame` reads for one image: its camera, ground
+        truth and visibility entries and the bytes of its depth and instance images. Caches
+        of derived data compare it to notice an edited or replaced frame."""
+        scene, folder, im_id = self._image_entry(scene_id, im_id)
+        K, scale = scene["camera"][im_id]
+        gts = scene["gt"].get(im_id, [])
+        digest = hashlib.sha256(np.asarray(K, np.float64).tobytes()
+                                + np.float64(scale).tobytes())
+        for obj_id, T in gts:
+            digest.update(np.int64(obj_id).tobytes() + np.asarray(T, np.float64).tobytes())
+        if scene["info"] is not None:
+            digest.update(np.asarray(scene["info"][im_id], np.float64).tobytes())
+        paths = [folder / "depth" / f"{im_id:06d}.png"] + [
+            folder / kind / f"{im_id:06d}_{gt_index:06d}.png"
+            for gt_index in range(len(gts)) for kind in _INSTANCE_IMAGES]
+        for path in paths:
+            digest.update(f"{path.parent.name}/{path.name}".encode() + b"\0")
+            digest.update(path.read_bytes() if path.is_file() else b"(missing)")
+        return digest.hexdigest()
+
+    def frame(self, scene_id: int, im_id: int) -> Frame:
+        """Load one image: depth (metres), camera, and its ground-truth instances."""
+        scene, folder, im_id = self._image_entry(scene_id, im_id)
         K, scale = scene["camera"][im_id]
         raw = _read_png(folder / "depth" / f"{im_id:06d}.png")
         if raw.ndim != 2:
@@ -575,9 +616,8 @@ class BopDataset:
         instances = []
         for gt_index, (obj_id, T) in enumerate(scene["gt"].get(im_id, [])):
             name = f"{im_id:06d}_{gt_index:06d}.png"
-            mask = self._image(folder / "mask" / name, depth.shape)
-            mask_visib = self._image(folder / "mask_visib" / name, depth.shape)
-            patch = self._image(folder / "patch" / name, depth.shape)
+            mask, mask_visib, patch = (self._image(folder / kind / name, depth.shape)
+                                       for kind in _INSTANCE_IMAGES)
             instances.append(FrameInstance(
                 obj_id=obj_id, gt_index=gt_index, T_m2c=T.copy(),
                 mask=None if mask is None else mask > 0,

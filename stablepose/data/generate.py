@@ -36,7 +36,6 @@ preset      scale  train scenes x fr test scenes x fr  what for
 
 from __future__ import annotations
 
-import hashlib
 import json
 import multiprocessing
 import shutil
@@ -120,15 +119,6 @@ def load_parts(models_dir=None) -> list[Part]:
     if not parts:
         raise ValueError(f"{folder / 'models_info.json'}: lists no models")
     return parts
-
-
-def _models_digest(models_dir) -> str:
-    """sha256 over a models folder's models_info.json and PLY files (identifies --models)."""
-    digest = hashlib.sha256()
-    for path in sorted(Path(models_dir).glob("*")):
-        if path.name == "models_info.json" or path.suffix == ".ply":
-            digest.update(path.name.encode() + b"\0" + path.read_bytes())
-    return digest.hexdigest()
 
 
 def _frame_from_scene(scene, scene_id: int, im_id: int) -> bop.Frame:
@@ -217,7 +207,7 @@ def generate(out, preset: str = "tiny", seed: int = 0, models=None, workers: int
     camera = Camera.tless_primesense().scaled(spec.image_scale)
     config = {"kit_version": __version__, "preset": asdict(spec), "seed": int(seed),
               "models": ("builtin" if models is None
-                         else {"bop_models_sha256": _models_digest(models)}),
+                         else {"bop_models_sha256": bop.models_digest(models)}),
               "camera": {"K": camera.K.ravel().tolist(), "width": camera.width,
                          "height": camera.height},
               "sensor": asdict(SensorModel()), "splits": list(SPLITS)}
