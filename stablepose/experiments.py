@@ -79,7 +79,7 @@ from scipy.spatial.transform import Rotation
 
 from stablepose.data.bop import BopDataset, atomic_write_bytes
 from stablepose.data.generate import TEST_SPLIT
-from stablepose.geometry import apply, check_pose, invert, perpendicular_basis
+from stablepose.geometry import apply, check_pose, check_symmetries, invert, perpendicular_basis
 from stablepose.inference import ICP_HYPOTHESES
 from stablepose.metrics import (
     MIN_VISIB_FRACT,
@@ -260,9 +260,7 @@ def per_dof_errors(T_est, T_gt, model_points, symmetries=None) -> np.ndarray:
     pts = np.asarray(model_points, dtype=np.float64)
     if pts.ndim != 2 or pts.shape[1] != 3 or len(pts) == 0:
         raise ValueError(f"model_points: expected shape (N, 3) with N >= 1, found {pts.shape}")
-    S = np.eye(4)[None] if symmetries is None else np.asarray(symmetries, dtype=np.float64)
-    if S.ndim != 3 or S.shape[1:] != (4, 4):
-        raise ValueError(f"symmetries: expected shape (S, 4, 4), found {S.shape}")
+    S = np.eye(4)[None] if symmetries is None else check_symmetries(symmetries)
     candidates = T_gt @ S                                                    # (S, 4, 4)
     posed = np.einsum("sij,nj->sni", candidates[:, :3, :3], pts) + candidates[:, None, :3, 3]
     dist = np.linalg.norm(posed - apply(T_est, pts)[None], axis=2).mean(axis=1)

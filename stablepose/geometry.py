@@ -26,6 +26,7 @@ __all__ = [
     "perpendicular_basis",
     "check_rigid",
     "check_pose",
+    "check_symmetries",
 ]
 
 
@@ -64,6 +65,23 @@ def check_pose(T, name: str = "T") -> np.ndarray:
     if np.shape(T) != (4, 4):
         raise ValueError(f"{name}: expected a 4x4 pose, found shape {np.shape(T)}")
     return check_rigid(T, name)
+
+
+def check_symmetries(symmetries, name: str = "symmetries") -> np.ndarray:
+    """Validate a symmetry set ``(S, 4, 4)``: rigid model-frame transforms, the identity among
+    them (every caller compares against the ground truth itself as one of the set), S >= 1.
+
+    Returns the set as float64; raises a ValueError naming ``name`` otherwise.
+    """
+    if np.ndim(symmetries) != 3 or len(symmetries) == 0:
+        raise ValueError(f"{name}: expected a non-empty list of 4x4 transforms, found shape "
+                         f"{np.shape(symmetries)}")
+    S = check_rigid(symmetries, name)
+    if not np.any(np.abs(S - np.eye(4)).max(axis=(1, 2)) <= 1e-9):
+        raise ValueError(f"{name}: expected the identity among the {len(S)} transforms (a "
+                         f"symmetry set includes the pose itself; see "
+                         f"data.symmetry.symmetry_transforms)")
+    return S
 
 
 def make_transform(R, t) -> np.ndarray:

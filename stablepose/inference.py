@@ -67,7 +67,7 @@ def reconcile_symmetric(poses, symmetries, reference) -> np.ndarray:
     T = _check_poses(poses)
     if symmetries is None:
         return T.copy()
-    S = _check_poses(symmetries, "symmetries")
+    S = geometry.check_symmetries(symmetries)
     ref = _check_poses(np.asarray(reference)[None], "reference")[0]
     candidates = T[:, None] @ S[None]                                     # (G, S, 4, 4)
     angles = geometry.rotation_angle(ref[:3, :3], candidates[..., :3, :3])  # (G, S)

@@ -40,7 +40,7 @@ from stablepose.data.symmetry import symmetry_transforms
 from stablepose.geometry import (
     apply,
     check_pose,
-    check_rigid,
+    check_symmetries,
     compose,
     rotate,
     rotation_angle,
@@ -98,12 +98,7 @@ def _check_points(points, name: str = "model_points") -> np.ndarray:
 
 
 def _check_symmetries(symmetries) -> np.ndarray:
-    if symmetries is None:
-        return np.eye(4)[None]
-    if np.ndim(symmetries) != 3 or len(symmetries) == 0:
-        raise ValueError(f"symmetries: expected a non-empty list of 4x4 transforms, "
-                         f"found shape {np.shape(symmetries)}")
-    return check_rigid(symmetries, "symmetries")
+    return np.eye(4)[None] if symmetries is None else check_symmetries(symmetries)
 
 
 # ----------------------------------------------------------------------------- point errors

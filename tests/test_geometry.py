@@ -120,6 +120,9 @@ def test_perpendicular_basis_rejects_zero_and_batches():
     (lambda: g.quat_mean(np.ones((3, 4)), [1, -1, 1]), "weights"),
     (lambda: g.rotation_about_axis([0, 0, 0], 1.0), "axis"),
     (lambda: g.invert(np.full((4, 4), np.nan)), "NaN"),
+    (lambda: g.check_symmetries(np.zeros((0, 4, 4))), "non-empty"),
+    (lambda: g.check_symmetries([g.make_transform(np.eye(3), [0, 0, 1e-3])]), "identity"),
+    (lambda: g.check_symmetries([np.eye(4), np.diag([2.0, 2.0, 2.0, 1.0])]), "rotation"),
 ])
 def test_bad_input_raises_value_error(call, message):
     with pytest.raises(ValueError, match=message):

@@ -51,6 +51,9 @@ def test_pose_from_axis_maps_the_model_axis_onto_the_prediction():
     (lambda: inference.average_poses(np.zeros((0, 4, 4))), "G >= 1"),
     (lambda: inference.average_poses(np.stack([np.eye(4)] * 2), [0, 0]), "weights"),
     (lambda: inference.average_poses(np.full((1, 4, 4), np.nan)), "NaN"),
+    (lambda: inference.average_poses(np.stack([np.eye(4)] * 2), symmetries=[
+        geometry.make_transform(geometry.rotation_about_axis([0, 0, 1], np.pi), [0, 0, 0])]),
+     "identity"),
     (lambda: inference.pose_from_axis([0, 0, 0], [0, 0, 0], [0, 0, 0], [0, 0, 1]), "non-zero"),
 ])
 def test_bad_input(call, message):

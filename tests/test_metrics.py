@@ -480,6 +480,8 @@ def test_bad_input_raises_value_error():
         (metrics.adi, (T, T, np.zeros((0, 3))), "model_points"),
         (metrics.mssd, (T, T, pts, [scaled]), "symmetries"),
         (metrics.mssd, (T, T, pts, np.eye(4)), "symmetries"),
+        (metrics.mssd, (T, T, pts, [pose(t=(0, 0, 0.01))]), "identity"),
+        (metrics.mspd, (T, T, pts, CAM, [pose(t=(0, 0, 0.01))]), "identity"),
         (metrics.mspd, (T, T, pts, "camera"), "camera"),
         (metrics.mspd, (T, pose(t=(0, 0, -1)), pts, CAM), "behind"),
         (metrics.vsd, (T, T, np.zeros((10, 10)), CAM, None), "depth_test"),
