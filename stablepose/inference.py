@@ -52,6 +52,15 @@ def _check_poses(poses, name: str = "poses") -> np.ndarray:
     return geometry.check_rigid(poses, name)
 
 
+def _check_weights(weights, count: int) -> np.ndarray:
+    """``(count,)`` float64 weights, checked finite, non-negative and not all zero."""
+    w = np.asarray(weights, dtype=np.float64)
+    if w.shape != (count,) or not np.all(np.isfinite(w)) or np.any(w < 0) or w.sum() <= 0:
+        raise ValueError(f"weights: expected {count} finite non-negative values, not all "
+                         f"zero, found {np.asarray(weights)!r}")
+    return w
+
+
 def reconcile_symmetric(poses, symmetries, reference) -> np.ndarray:
     """Replace each pose by its symmetric equivalent whose rotation is closest to ``reference``.
 
@@ -87,10 +96,7 @@ def average_poses(poses, weights=None, symmetries=None) -> np.ndarray:
         symmetries: (S, 4, 4) model-frame symmetry transforms, or None for none.
     """
     T = _check_poses(poses)
-    w = np.ones(len(T)) if weights is None else np.asarray(weights, dtype=np.float64)
-    if w.shape != (len(T),) or not np.all(np.isfinite(w)) or np.any(w < 0) or w.sum() <= 0:
-        raise ValueError(f"weights: expected {len(T)} finite non-negative values, not all "
-                         f"zero, found {np.asarray(weights)!r}")
+    w = np.ones(len(T)) if weights is None else _check_weights(weights, len(T))
     T = reconcile_symmetric(T, symmetries, T[int(np.argmax(w))])
     q = geometry.matrix_to_quat(T[:, :3, :3])
     R = geometry.quat_to_matrix(geometry.quat_mean(q, w))
@@ -148,12 +154,23 @@ def average_axes(points, directions, weights, reference_point) -> tuple[np.ndarr
     """
     p = np.asarray(points, dtype=np.float64)
     d = np.asarray(directions, dtype=np.float64)
-    w = np.asarray(weights, dtype=np.float64)
-    d = d / np.linalg.norm(d, axis=1, keepdims=True)
+    reference = np.asarray(reference_point, dtype=np.float64)
+    if p.ndim != 2 or p.shape[1:] != (3,) or len(p) == 0 or d.shape != p.shape \
+            or reference.shape != (3,):
+        raise ValueError(f"average_axes: expected points and directions of one shape (G, 3), "
+                         f"G >= 1, and a reference_point (3,), found {p.shape}, {d.shape}, "
+                         f"{reference.shape}")
+    if not (np.all(np.isfinite(p)) and np.all(np.isfinite(d)) and np.all(np.isfinite(reference))):
+        raise ValueError("average_axes: points, directions and reference_point must be finite")
+    w = _check_weights(weights, len(p))
+    length = np.linalg.norm(d, axis=1, keepdims=True)
+    if np.any(length < 1e-12):
+        raise ValueError("directions: expected non-zero axis directions, found a zero row")
+    d = d / length
     d = d * np.where(d @ d[int(np.argmax(w))] < 0, -1.0, 1.0)[:, None]
     direction = (w[:, None] * d).sum(axis=0)
     direction /= np.linalg.norm(direction)
-    offsets = np.asarray(reference_point, dtype=np.float64) - p
+    offsets = reference - p
     nearest = p + np.sum(offsets * d, axis=1, keepdims=True) * d
     return (w[:, None] * nearest).sum(axis=0) / w.sum(), direction
 

@@ -55,6 +55,12 @@ def test_pose_from_axis_maps_the_model_axis_onto_the_prediction():
         geometry.make_transform(geometry.rotation_about_axis([0, 0, 1], np.pi), [0, 0, 0])]),
      "identity"),
     (lambda: inference.pose_from_axis([0, 0, 0], [0, 0, 0], [0, 0, 0], [0, 0, 1]), "non-zero"),
+    (lambda: inference.average_axes([[0, 0, 0]], [[0, 0, 0]], [1], [0, 0, 0]), "non-zero"),
+    (lambda: inference.average_axes([[0, 0, 0]], [[0, 0, 1]], [0], [0, 0, 0]), "weights"),
+    (lambda: inference.average_axes([[0, 0, 0]] * 2, [[0, 0, 1]] * 2, [1, np.nan], [0, 0, 0]),
+     "weights"),
+    (lambda: inference.average_axes([[0, 0, 0]] * 2, [[0, 0, 1]], [1, 1], [0, 0, 0]),
+     "one shape"),
 ])
 def test_bad_input(call, message):
     with pytest.raises(ValueError, match=message):

@@ -294,6 +294,10 @@ def test_unorganized_finds_plane_and_cylinder():
     assert cyl.size > 2700 and np.all(cyl.pixels >= 3000)
     again = extract_patches_unorganized(pts, nrm, seed=3)
     assert [p.size for p in again] == [p.size for p in patches]
+    # Normals of any length are normalised: the same patches.
+    scaled = extract_patches_unorganized(pts, nrm * np.linspace(0.5, 10, len(nrm))[:, None],
+                                         seed=3)
+    assert [p.size for p in scaled] == [p.size for p in patches]
     # Open3D-estimated normals work too.
     assert {p.kind for p in extract_patches_unorganized(pts, None, seed=3)[:2]} == {"plane",
                                                                                  "cylinder"}

@@ -179,14 +179,15 @@ def extract_patches_unorganized(points, normals=None, params: RansacParams | Non
 
     Args:
         points: (N, 3) float, metres.
-        normals: (N, 3) float unit normals, or None to estimate them with Open3D (30 nearest
-            neighbours, oriented towards the origin, i.e. the camera).
+        normals: (N, 3) float normals of any length (they are normalised), or None to
+            estimate them with Open3D (30 nearest neighbours, oriented towards the origin,
+            i.e. the camera).
         params: :class:`RansacParams`; None for the defaults.
         seed: seed or ``np.random.Generator`` for the hypotheses.
 
     Returns:
         Patches, largest first; ``pixels`` are indices into ``points``. Points with a
-        non-finite coordinate or normal are skipped. Empty when fewer than
+        non-finite coordinate or a non-finite or zero normal are skipped. Empty when fewer than
         ``params.min_points`` usable points remain.
     """
     params = params or RansacParams()
@@ -207,6 +208,10 @@ def extract_patches_unorganized(points, normals=None, params: RansacParams | Non
         nrm = np.asarray(normals, dtype=np.float64)
         if nrm.shape != p.shape:
             raise ValueError(f"normals: expected shape {p.shape} (as points), found {nrm.shape}")
+        with np.errstate(invalid="ignore"):
+            length = np.linalg.norm(nrm, axis=1, keepdims=True)
+            # Unit normals: the angle tests compare dot products with cosines.
+            nrm = np.where(length > 1e-12, nrm / np.where(length > 0, length, 1.0), np.nan)
     rng = np.random.default_rng(seed)
     remaining = np.flatnonzero(np.isfinite(p).all(axis=1) & np.isfinite(nrm).all(axis=1))
     if remaining.size < params.min_points:
