@@ -383,10 +383,9 @@ def slim_checkpoint(source, target, half: bool = True) -> Path:
     """
     import torch
 
-    ckpt = torch.load(Path(source), map_location="cpu", weights_only=True)
-    if "model" not in ckpt or "config" not in ckpt:
-        raise ValueError(f"source: {source} is not a `stablepose train` checkpoint (needs "
-                         f"'model' and 'config', found {sorted(ckpt)})")
+    from stablepose.train import read_checkpoint
+
+    ckpt = read_checkpoint(source)
     model = {k: v.half() if half and v.is_floating_point() else v
              for k, v in ckpt["model"].items()}
     slim = {"model": model, "config": ckpt["config"],

@@ -689,12 +689,12 @@ def _fmt(x, digits: int = 3) -> str:
 # ---------------------------------------------------------------------------------------
 
 def _run_complete(run: Path, epochs: int) -> bool:
-    import torch
+    from stablepose.train import read_checkpoint
 
     last = run / "last.pt"
     if not last.is_file():
         return False
-    return int(torch.load(last, map_location="cpu", weights_only=True)["epoch"]) >= epochs
+    return int(read_checkpoint(last, ("epoch",))["epoch"]) >= epochs
 
 
 def _train_variant(variant: Variant, run: Path, data: Path, config, progress: bool) -> bool:

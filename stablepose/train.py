@@ -55,7 +55,7 @@ from stablepose.model.profiles import PROFILES, get_profile
 from stablepose.prepare import PreparedDataset, PrepareSettings, collate, prepare_dataset
 
 __all__ = ["TrainConfig", "PROFILE_DEFAULTS", "default_config", "train", "load_model", "load_run",
-           "LOSS_PARTS", "METRIC_COLUMNS"]
+           "read_checkpoint", "LOSS_PARTS", "METRIC_COLUMNS"]
 
 LOSS_PARTS = ("group", "patch", "context", "object")
 METHODS = ("stablepose", "pointnet2")
@@ -176,6 +176,11 @@ def default_config(profile: str = "tiny", **overrides) -> TrainConfig:
 def _build_model(config: TrainConfig) -> StablePoseNet:
     return StablePoseNet(get_profile(config.profile, max_symmetries=config.max_symmetries),
                          group_size=config.group_size, use_context=config.context)
+
+
+#: What ``train(resume=True)`` reads from ``last.pt``.
+_RESUME_KEYS = ("model", "optimizer", "scheduler", "epoch", "config", "history", "best_val",
+                "best_epoch", "rng_torch")
 
 
 def _atomic_save(obj, path: Path) -> None:
@@ -334,7 +339,7 @@ def train(data_dir, out_dir, config: TrainConfig | None = None, resume: bool = F
     history: list[dict] = []
     best_val, best_epoch, start = math.inf, 0, 1
     if resume:
-        ckpt = torch.load(last_path, map_location=device, weights_only=True)
+        ckpt = read_checkpoint(last_path, _RESUME_KEYS, map_location=device)
         saved = {k: v for k, v in ckpt["config"].items() if k not in ("epochs", "num_threads")}
         mine = {k: v for k, v in asdict(config).items() if k not in ("epochs", "num_threads")}
         if saved != mine:
@@ -419,6 +424,27 @@ def train(data_dir, out_dir, config: TrainConfig | None = None, resume: bool = F
             "seconds_per_epoch": float(np.mean(seconds)) if seconds else math.nan}
 
 
+def read_checkpoint(path, keys=("config", "model"), map_location="cpu") -> dict:
+    """A checkpoint file of ``stablepose train`` as a dict, with at least ``keys``.
+
+    Raises:
+        ValueError: naming the file, when it cannot be read (truncated, empty, not a torch
+            file) or is not a dict holding ``keys``.
+    """
+    path = Path(path)
+    try:
+        ckpt = torch.load(path, map_location=map_location, weights_only=True)
+    except Exception as error:  # torch raises RuntimeError, EOFError, KeyError, ... here
+        raise ValueError(f"{path}: not a readable checkpoint ({type(error).__name__}: "
+                         f"{str(error).splitlines()[0] if str(error) else 'no detail'}); the "
+                         f"file may be truncated or not a `stablepose train` checkpoint") from None
+    missing = [k for k in keys if not isinstance(ckpt, dict) or k not in ckpt]
+    if missing:
+        raise ValueError(f"{path}: not a `stablepose train` checkpoint (it lacks "
+                         f"{', '.join(map(repr, missing))})")
+    return ckpt
+
+
 def load_run(path, map_location="cpu") -> tuple[StablePoseNet, TrainConfig]:
     """The trained network and its configuration, from a run folder or a checkpoint file.
 
@@ -434,7 +460,7 @@ def load_run(path, map_location="cpu") -> tuple[StablePoseNet, TrainConfig]:
     if not path.is_file():
         raise FileNotFoundError(f"path: no checkpoint at {path}; train one with "
                                 f"`stablepose train --data DIR --out RUN`")
-    ckpt = torch.load(path, map_location=map_location, weights_only=True)
+    ckpt = read_checkpoint(path, map_location=map_location)
     known = {f.name for f in fields(TrainConfig)}
     config = TrainConfig(**{k: v for k, v in ckpt["config"].items() if k in known})
     net = _build_model(config)

@@ -88,6 +88,29 @@ def test_subnormal_weights_are_zero_after_loading(baseline, data_dir, tmp_path):
                                    load_model(tmp_path / "zero.pt")(batch).object_t, rtol=0, atol=0)
 
 
+def test_unreadable_checkpoints_are_refused_clearly(baseline, data_dir, tmp_path):
+    run, _ = baseline
+    whole = (run / "best.pt").read_bytes()
+    cases = {"truncated.pt": whole[: len(whole) // 2], "empty.pt": b"", "text.pt": b"weights"}
+    for name, data in cases.items():
+        (tmp_path / name).write_bytes(data)
+        with pytest.raises(ValueError, match=f"{name}: not a readable checkpoint"):
+            load_model(tmp_path / name)
+    torch.save({"model": {}}, tmp_path / "no_config.pt")
+    with pytest.raises(ValueError, match="no_config.pt: not a `stablepose train` checkpoint.*"
+                                         "'config'"):
+        load_model(tmp_path / "no_config.pt")
+    torch.save([1, 2], tmp_path / "list.pt")
+    with pytest.raises(ValueError, match="list.pt: not a `stablepose train` checkpoint"):
+        load_model(tmp_path / "list.pt")
+    # Resuming from a truncated last.pt says which file is broken.
+    broken = tmp_path / "broken_run"
+    broken.mkdir()
+    (broken / "last.pt").write_bytes(whole[:1000])
+    with pytest.raises(ValueError, match="last.pt: not a readable checkpoint"):
+        train(data_dir, broken, default_config("tiny"), resume=True, progress=False)
+
+
 def test_checkpoint_of_another_network_layout_is_refused_clearly(baseline, tmp_path):
     run, _ = baseline
     ckpt = torch.load(run / "best.pt", weights_only=True)
