@@ -31,7 +31,12 @@ from pathlib import Path
 import numpy as np
 
 from stablepose import geometry, metrics
-from stablepose.data.bop import atomic_write_bytes, sample_surface, symmetry_class
+from stablepose.data.bop import (
+    SYMMETRY_CLASSES,
+    atomic_write_bytes,
+    sample_surface,
+    symmetry_class,
+)
 from stablepose.data.symmetry import symmetry_transforms
 
 __all__ = ["DEFAULT_CHECKPOINT", "ObjectResult", "DemoResult", "object_info", "pose_errors",
@@ -367,7 +372,7 @@ def evaluate(checkpoint, data_dir, split: str = "test", icp: bool = False,
         routes[r[1]] = routes.get(r[1], 0) + 1
     return {"n_targets": len(rows), "adi_recall": float(correct.mean()), "routes": routes,
             "recall_by_symmetry": {c: (float(correct[sym == c].mean()), int((sym == c).sum()))
-                                   for c in ("none", "discrete", "continuous")
+                                   for c in SYMMETRY_CLASSES
                                    if (sym == c).any()},
             "median_rotation_deg": float(np.nanmedian(rot)),
             "median_translation_mm": float(np.nanmedian(trans) * 1e3),

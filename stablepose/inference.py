@@ -26,6 +26,7 @@ from pathlib import Path
 import numpy as np
 
 from stablepose import geometry
+from stablepose.data.bop import SYMMETRY_CLASSES, symmetry_class
 
 __all__ = ["reconcile_symmetric", "average_poses", "pose_from_axis", "average_axes",
            "half_turns", "PoseEstimate", "StablePoseEstimator", "estimate_pose", "STATUS_OK",
@@ -351,25 +352,26 @@ class StablePoseEstimator:
         from stablepose.data.samples import ObjectSample, SampleParams, crop_object
         from stablepose.data.symmetry import symmetry_transforms
 
-        depth = np.asarray(req["depth"], dtype=np.float64)
-        mask = np.asarray(req["mask"], dtype=bool)
-        if mask.shape != depth.shape:
-            raise ValueError(f"mask: expected the depth's shape {depth.shape}, found "
-                             f"{mask.shape}")
+        depth, camera, mask, info = _checked_request(req)
         if not mask.any():
             return None, "empty mask"
-        if not np.any(np.isfinite(depth[mask]) & (depth[mask] > 0)):
+        observed = depth[mask]
+        observed = observed[np.isfinite(observed) & (observed > 0)]
+        if len(observed) == 0:
             return None, "no valid depth in the mask"
-        points, normals, valid, offset = crop_object(depth, req["camera"], mask)
+        if np.median(observed) > MAX_DEPTH:
+            raise ValueError(f"depth: median {np.median(observed):.4g} in the mask, more than "
+                             f"{MAX_DEPTH:g} m; expected metres (millimetres or raw sensor "
+                             f"units? BOP's depth_scale converts them)")
+        points, normals, valid, offset = crop_object(depth, camera, mask)
         if valid.sum() < self.min_valid_px:
             return None, f"too few valid pixels ({int(valid.sum())} < {self.min_valid_px})"
-        info = req["object_info"]
-        sym_class = info.get("symmetry_class", "none")
+        sym_class = info.get("symmetry_class") or symmetry_class(info)
         profile = self.net.profile
         sample = ObjectSample(
             scene_id=0, im_id=0, gt_index=0, obj_id=int(info.get("obj_id", 0)),
             points=points.astype(np.float32), normals=normals.astype(np.float32), valid=valid,
-            offset=offset, K=req["camera"].K.copy(), T_m2c=np.full((4, 4), np.nan),
+            offset=offset, K=camera.K.copy(), T_m2c=np.full((4, 4), np.nan),
             model_points=np.zeros((profile.n_model_points, 3), np.float32),
             diameter=float(info.get("diameter", np.nan)), symmetry_class=sym_class,
             # The same discretisation as the training samples.
@@ -443,11 +445,19 @@ class StablePoseEstimator:
         """ICP from each distinct pose of :data:`ICP_HYPOTHESES` on the same crop
         (``IcpScene.refine_best``: starts far behind the best after the wide stages stop
         there); the best fit (the lower RMSE, then the earlier hypothesis, on a tie) becomes
-        the pose, as the PPF baseline keeps the best of its votes."""
+        the pose, as the PPF baseline keeps the best of its votes. When even the best fit has
+        no inlier, the network's pose stays (``refined`` False)."""
         from stablepose.refine import IcpScene
 
         if req.get("model_points") is None:
             raise ValueError("model_points: ICP refinement needs the object's model points")
+        diameter = req["object_info"].get("diameter")
+        extent = float(np.linalg.norm(np.ptp(np.asarray(req["model_points"], float), axis=0)))
+        # The bounding box's diagonal lies between the diameter and sqrt(3) times it.
+        if diameter and not 0.5 * diameter <= extent <= 2 * diameter:
+            raise ValueError(f"model_points: their bounding box's diagonal is {extent:.4g}, the "
+                             f"object's diameter {diameter:.4g} m; expected metres, in the "
+                             f"model frame")
         candidates = {"route": estimate.T_m2c, **estimate.head_poses}
         if estimate.route == "object fallback":
             turned = half_turns(estimate.T_m2c, req["model_points"])
@@ -457,11 +467,52 @@ class StablePoseEstimator:
             T = candidates.get(name)
             if T is not None and not any(np.array_equal(T, other) for other in starts.values()):
                 starts[name] = T
-        best, T, _, _ = IcpScene(*sample.valid_points()).refine_best(
+        best, T, fitness, _ = IcpScene(*sample.valid_points()).refine_best(
             list(starts.values()), req["model_points"], req.get("model_normals"),
-            diameter=req["object_info"].get("diameter"))
+            diameter=diameter)
+        if fitness == 0:  # no model point lands near the crop: ICP had nothing to align
+            return estimate
         estimate.T_m2c, estimate.refined, estimate.refined_from = T, True, list(starts)[best]
         return estimate
+
+
+#: Depths (metres) beyond which an image is taken to be in other units: depth sensors for
+#: object poses see up to a few metres.
+MAX_DEPTH = 50.0
+
+
+def _checked_request(req: dict):
+    """``(depth (H, W) float64, camera, mask (H, W) bool, object_info)`` of an estimate
+    request, or a ValueError naming the argument that is malformed."""
+    from stablepose.camera import Camera
+
+    depth = np.asarray(req["depth"], dtype=np.float64)
+    if depth.ndim != 2:
+        raise ValueError(f"depth: expected an (H, W) depth image in metres, found shape "
+                         f"{depth.shape}")
+    camera = req["camera"]
+    if not isinstance(camera, Camera):
+        raise ValueError(f"camera: expected a stablepose.camera.Camera (Camera(K, width, "
+                         f"height)), found {type(camera).__name__}")
+    if (camera.height, camera.width) != depth.shape:
+        raise ValueError(f"camera: its image is {camera.width} x {camera.height}, the depth "
+                         f"image {depth.shape[1]} x {depth.shape[0]} (Camera.scaled matches "
+                         f"intrinsics to a resized image)")
+    raw = np.asarray(req["mask"])
+    if raw.shape != depth.shape:
+        raise ValueError(f"mask: expected the depth's shape {depth.shape}, found {raw.shape}")
+    if raw.dtype != bool and (raw.dtype.kind not in "iu" or len(np.unique(raw[raw != 0])) > 1):
+        raise ValueError(f"mask: expected a boolean mask (or integers, 0 outside and one value "
+                         f"inside), found dtype {raw.dtype} with values "
+                         f"{np.unique(raw)[:6].tolist()}; for a label image pass labels == k")
+    info = req["object_info"]
+    if not isinstance(info, dict):
+        raise ValueError(f"object_info: expected the object's models_info entry (a dict), "
+                         f"found {type(info).__name__}")
+    if info.get("symmetry_class") not in (None, *SYMMETRY_CLASSES):
+        raise ValueError(f"object_info: key 'symmetry_class' must be one of "
+                         f"{SYMMETRY_CLASSES}, found {info['symmetry_class']!r}")
+    return depth, camera, raw != 0, info
 
 
 def estimate_pose(depth, camera, mask, object_info, model, model_points=None,

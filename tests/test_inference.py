@@ -220,6 +220,47 @@ def test_bad_observations_give_a_status_not_an_exception(estimator, test_frames)
         estimator.estimate(frame.depth, frame.camera, inst.mask_visib[:-1], info)
 
 
+def test_malformed_requests_are_named(estimator, test_frames):
+    ds, frames = test_frames
+    frame, inst = frames[0], frames[0].instances[0]
+    info = ds.models_info[inst.obj_id]
+    mask = inst.mask_visib
+    cases = [
+        ((frame.depth * 1000, frame.camera, mask, info), "expected metres"),
+        ((frame.depth[..., None], frame.camera, mask, info), "depth: expected an"),
+        ((frame.depth, frame.camera.K, mask, info), "camera: expected a stablepose"),
+        ((frame.depth, frame.camera.scaled(2), mask, info), "camera: its image"),
+        ((frame.depth, frame.camera, np.where(mask, 1.0, np.nan), info), "mask: expected a"),
+        ((frame.depth, frame.camera, mask * 1 + (~mask) * 2, info), "label image"),
+        ((frame.depth, frame.camera, mask, {**info, "symmetry_class": "Discrete"}),
+         "symmetry_class"),
+    ]
+    for args, message in cases:
+        with pytest.raises(ValueError, match=message):
+            estimator.estimate(*args)
+    # A 0/255 mask (as BOP's PNGs) is a mask; a missing symmetry_class is derived.
+    derived = {k: v for k, v in info.items() if k != "symmetry_class"}
+    a = estimator.estimate(frame.depth, frame.camera, mask.astype(np.uint8) * 255, derived)
+    b = estimator.estimate(frame.depth, frame.camera, mask, info)
+    assert a.ok and np.array_equal(a.T_m2c, b.T_m2c)
+
+
+def test_icp_checks_the_units_of_the_model_points(estimator, test_frames):
+    ds, frames = test_frames
+    frame, inst = frames[0], frames[0].instances[0]
+    points = ds.model_points(inst.obj_id, 200, 0)
+    with pytest.raises(ValueError, match="model_points: their bounding box"):
+        estimator.estimate(frame.depth, frame.camera, inst.mask_visib,
+                           ds.models_info[inst.obj_id], model_points=points * 1000, icp=True)
+    # Points in metres but a metre off the object: no fit, so the network's pose stays.
+    far = estimator.estimate(frame.depth, frame.camera, inst.mask_visib,
+                             ds.models_info[inst.obj_id], model_points=points + [0, 0, 1.0],
+                             icp=True)
+    plain = estimator.estimate(frame.depth, frame.camera, inst.mask_visib,
+                               ds.models_info[inst.obj_id])
+    assert not far.refined and np.array_equal(far.T_m2c, plain.T_m2c)
+
+
 def test_pointnet2_baseline_always_takes_the_object_route(tiny_dataset, test_frames, tmp_path):
     from stablepose.train import default_config, train
 

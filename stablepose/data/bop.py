@@ -64,6 +64,7 @@ __all__ = [
     "model_info_from_points",
     "models_digest",
     "symmetry_class",
+    "SYMMETRY_CLASSES",
     "sample_surface",
     "write_results",
     "read_results",
@@ -240,6 +241,10 @@ def _get(entry: Mapping, key: str, where: str, length: int | None = None):
 # ---------------------------------------------------------------------------------------
 # Models and models_info.json
 # ---------------------------------------------------------------------------------------
+
+#: The symmetry classes of :func:`symmetry_class`, as ``models_info`` entries name them.
+SYMMETRY_CLASSES = ("none", "discrete", "continuous")
+
 
 def symmetry_class(info: Mapping) -> str:
     """``"continuous"``, ``"discrete"`` or ``"none"`` from parsed ``models_info`` symmetry fields.
