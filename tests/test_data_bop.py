@@ -151,9 +151,14 @@ _SCENE = "test/000003"
     (f"{_SCENE}/scene_camera.json", lambda d: d["2"].pop("depth_scale"), "depth_scale"),
     (f"{_SCENE}/scene_camera.json", lambda d: d["2"].update(cam_K=[1, 2]), "cam_K"),
     (f"{_SCENE}/scene_gt_info.json", lambda d: d["7"][0].pop("visib_fract"), "visib_fract"),
+    (f"{_SCENE}/scene_gt_info.json", lambda d: d["7"][0].update(visib_fract=-0.2),
+     "visib_fract"),
+    (f"{_SCENE}/scene_gt.json", lambda d: d.update({"99": d["7"]}), "scene_camera.json"),
     (f"{_SCENE}/scene_gt.json",
      lambda d: d["7"][0].update(cam_R_m2c=[2 * v for v in d["7"][0]["cam_R_m2c"]]), "cam_R_m2c"),
     (f"{_SCENE}/scene_camera.json", lambda d: d["2"].update(depth_scale=0), "depth_scale"),
+    (f"{_SCENE}/scene_camera.json", lambda d: d["7"].update(cam_K=[0] + d["7"]["cam_K"][1:]),
+     "cam_K"),
     ("models/models_info.json", lambda d: d["2"].pop("diameter"), "diameter"),
     ("models/models_info.json", lambda d: d["2"].update(diameter=-50), "diameter"),
     ("models/models_info.json", lambda d: d["1"]["symmetries_discrete"][0].pop(),
@@ -208,6 +213,23 @@ def test_writer_rejects_bad_input(tmp_path):
 
 
 # -- results CSV -----------------------------------------------------------------------
+
+def test_broken_models_are_refused_clearly(tmp_path):
+    with pytest.raises(ValueError, match="finite vertices"):
+        bop.write_models(tmp_path, {1: np.array([[0, 0, 0], [np.nan, 0, 0], [1, 1, 1.0]])})
+    assert not (tmp_path / "models" / "obj_000001.ply").exists()
+    bop.write_models(tmp_path, {1: trimesh.creation.box((0.05, 0.05, 0.05))})
+    ply = tmp_path / "models" / "obj_000001.ply"
+    ply.write_bytes(ply.read_bytes()[: len(ply.read_bytes()) // 2])
+    with pytest.raises(ValueError, match="obj_000001.ply: not a readable PLY"):
+        bop.load_model(ply)
+    flat = trimesh.Trimesh(vertices=[[0, 0, 0], [1, 0, 0], [2, 0, 0]], faces=[[0, 1, 2]],
+                           process=False)
+    with pytest.raises(ValueError, match="no area"):
+        bop.sample_surface(flat, 10, 0)
+    with pytest.raises(ValueError, match="without vertices"):
+        bop.sample_surface(trimesh.PointCloud(np.zeros((0, 3))), 10, 0)
+
 
 def test_results_round_trip(tmp_path):
     rng = np.random.default_rng(3)

@@ -350,12 +350,19 @@ def model_info_from_points(vertices) -> dict:
 
 def _as_geometry(model, obj_id) -> trimesh.Trimesh | trimesh.PointCloud:
     if isinstance(model, (trimesh.Trimesh, trimesh.PointCloud)):
-        return model
-    pts = np.asarray(model, dtype=np.float64)
-    if pts.ndim != 2 or pts.shape[1] != 3:
-        raise ValueError(f"models[{obj_id}]: expected a trimesh mesh, a PointCloud or (N, 3) "
-                         f"points, found {type(model).__name__} of shape {pts.shape}")
-    return trimesh.PointCloud(pts)
+        geom = model
+    else:
+        pts = np.asarray(model, dtype=np.float64)
+        if pts.ndim != 2 or pts.shape[1] != 3:
+            raise ValueError(f"models[{obj_id}]: expected a trimesh mesh, a PointCloud or "
+                             f"(N, 3) points, found {type(model).__name__} of shape "
+                             f"{pts.shape}")
+        geom = trimesh.PointCloud(pts)
+    if len(geom.vertices) < 2 or not np.all(np.isfinite(geom.vertices)):
+        raise ValueError(f"models[{obj_id}]: expected at least 2 finite vertices, found "
+                         f"{len(geom.vertices)} with {int(np.sum(~np.isfinite(geom.vertices)))} "
+                         f"NaN or infinite coordinates")
+    return geom
 
 
 def write_models(root, models: Mapping, symmetries: Mapping[int, Mapping] | None = None,
@@ -399,7 +406,11 @@ def load_model(path) -> trimesh.Trimesh | trimesh.PointCloud:
     path = Path(path)
     if not path.is_file():
         raise FileNotFoundError(f"{path}: file not found")
-    geom = trimesh.load(path, file_type="ply", process=False)
+    try:
+        geom = trimesh.load(path, file_type="ply", process=False)
+    except Exception as error:  # trimesh raises ValueError, KeyError, ... on a broken file
+        raise ValueError(f"{path}: not a readable PLY model ({type(error).__name__}: "
+                         f"{error})") from None
     if isinstance(geom, trimesh.Trimesh) and len(geom.faces) == 0:
         geom = trimesh.PointCloud(geom.vertices)
     if not isinstance(geom, (trimesh.Trimesh, trimesh.PointCloud)):
@@ -427,11 +438,16 @@ def sample_surface(geometry, n: int, seed) -> np.ndarray:
     if isinstance(geometry, trimesh.Trimesh) and len(geometry.faces):
         tri = v[np.asarray(geometry.faces)]
         area = np.linalg.norm(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]), axis=1)
+        if not area.sum() > 0:
+            raise ValueError(f"geometry: the mesh's {len(tri)} faces have no area (all "
+                             f"degenerate or NaN); cannot sample its surface")
         face = rng.choice(len(tri), size=int(n), p=area / area.sum())
         r1, r2 = rng.random((2, int(n)))
         s = np.sqrt(r1)  # uniform barycentric coordinates on a triangle
         w = np.stack([1 - s, s * (1 - r2), s * r2], axis=1)
         return np.einsum("nk,nkd->nd", w, tri[face])
+    if len(v) == 0:
+        raise ValueError("geometry: a point cloud without vertices; nothing to sample")
     idx = rng.choice(len(v), size=int(n), replace=len(v) < int(n))
     return v[idx]
 
@@ -564,6 +580,9 @@ class BopDataset:
                 R = _get(entry, "cam_R_m2c", where, 9)
                 t = _get(entry, "cam_t_m2c", where, 3) / MM
                 inst.append((obj_id, _pose(R, t, where, "cam_R_m2c")))
+            if int(key) not in cams:
+                raise ValueError(f"{path}: image {key} has ground truth but no entry in "
+                                 f"{folder / 'scene_camera.json'}")
             gts[int(key)] = inst
         path = folder / "scene_gt_info.json"
         if path.is_file():
@@ -574,6 +593,9 @@ class BopDataset:
                                      f"scene_gt.json has {len(gts.get(int(key), []))}")
                 infos[int(key)] = [float(_get(e, "visib_fract", f"{path} image {key} gt {i}",
                                               1)[0]) for i, e in enumerate(entries)]
+                if not all(0.0 <= v <= 1.0 for v in infos[int(key)]):
+                    raise ValueError(f"{path} image {key}: key 'visib_fract' must lie in "
+                                     f"[0, 1], found {infos[int(key)]}")
         self._scenes[scene_id] = {"dir": folder, "camera": cams, "gt": gts, "info": infos}
         return self._scenes[scene_id]
 
@@ -616,7 +638,11 @@ class BopDataset:
             raise ValueError(f"{folder / 'depth' / f'{im_id:06d}.png'}: expected a "
                              f"single-channel depth image, found shape {raw.shape}")
         depth = raw.astype(np.float64) * (scale / MM)
-        camera = Camera(K, depth.shape[1], depth.shape[0])
+        try:
+            camera = Camera(K, depth.shape[1], depth.shape[0])
+        except ValueError as err:
+            raise ValueError(f"{folder / 'scene_camera.json'} image {im_id}: key 'cam_K': "
+                             f"{err}") from None
         infos = scene["info"][im_id] if scene["info"] is not None else None
         instances = []
         for gt_index, (obj_id, T) in enumerate(scene["gt"].get(im_id, [])):
