@@ -268,5 +268,8 @@ def random_rotation(rng: np.random.Generator, size: int | None = None) -> np.nda
     """
     if not isinstance(rng, np.random.Generator):
         raise ValueError(f"rng: expected a numpy Generator, found {type(rng).__name__}")
+    if size is not None and (isinstance(size, bool) or not isinstance(size, (int, np.integer))
+                             or size < 0):
+        raise ValueError(f"size: expected None or a non-negative integer, found {size!r}")
     q = rng.normal(size=(4,) if size is None else (size, 4))
     return quat_to_matrix(q)

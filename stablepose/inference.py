@@ -276,6 +276,8 @@ class StablePoseEstimator:
 
         self.net, self.config = load_run(Path(model))
         self.icp = bool(icp)
+        if int(min_valid_px) < 1:
+            raise ValueError(f"min_valid_px: expected at least 1, found {min_valid_px}")
         self.min_valid_px = int(min_valid_px)
         self.seed = int(seed)
 

@@ -101,6 +101,9 @@ def stability_table(n_points: int = 2000, seed: int = 0) -> str:
     """The ``stablepose stability`` table: eigenvalues, slippable DoFs and score per shape."""
     from stablepose.stability import analyze
 
+    if isinstance(n_points, bool) or not isinstance(n_points, (int, np.integer)) or n_points < 6:
+        raise ValueError(f"n_points: expected an integer >= 6 (six DoFs need six points), "
+                         f"found {n_points!r}")
     rng = np.random.default_rng(seed)
     header = (f"{'shape':<24} {'eigenvalues l1..l6 (normalised C)':<56} "
               f"{'slippable':>9} {'score':>7}")

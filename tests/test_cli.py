@@ -20,6 +20,8 @@ def test_stability_verb_prints_expected_dof_counts(capsys):
     assert dofs == {"plane": 3, "cylinder": 2, "sphere": 3, "two planes": 1,
                     "three orthogonal planes": 0, "box": 0}
     assert float(rows["box"][1]) > 0.5 and float(rows["plane"][1]) < 0.01
+    assert cli.main(["stability", "--points", "-3"]) != 0
+    assert "n_points: expected an integer >= 6" in capsys.readouterr().err
 
 
 def test_console_script_runs():

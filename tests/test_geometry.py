@@ -121,6 +121,7 @@ def test_perpendicular_basis_rejects_zero_and_batches():
     (lambda: g.rotation_about_axis([0, 0, 0], 1.0), "axis"),
     (lambda: g.invert(np.full((4, 4), np.nan)), "NaN"),
     (lambda: g.check_symmetries(np.zeros((0, 4, 4))), "non-empty"),
+    (lambda: g.random_rotation(np.random.default_rng(0), -1), "size"),
     (lambda: g.check_symmetries([g.make_transform(np.eye(3), [0, 0, 1e-3])]), "identity"),
     (lambda: g.check_symmetries([np.eye(4), np.diag([2.0, 2.0, 2.0, 1.0])]), "rotation"),
 ])

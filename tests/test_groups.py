@@ -77,6 +77,10 @@ def test_k_values_max_groups_and_edge_cases(box_patches):
         sample_groups(box_patches, k=4)
     with pytest.raises(ValueError, match="strategy"):
         sample_groups(box_patches, strategy="random")
+    with pytest.raises(ValueError, match="max_combinations"):
+        sample_groups(box_patches, max_combinations=0)
+    with pytest.raises(ValueError, match="max_groups"):
+        sample_groups(box_patches, max_groups=0.5)
 
 
 def test_many_patches_are_subsampled_deterministically():
