@@ -93,14 +93,17 @@ def covariance(points, normals, normalize: bool = True) -> np.ndarray:
 
 
 def score_from_eigenvalues(eigenvalues) -> np.ndarray:
-    """Stability score from ascending eigenvalues ``(..., 6)``; batched.
+    """Stability score from the eigenvalues ``(..., 6)`` of C (any order); batched.
 
-    ``1 / (1 + exp(0.05 * (l6 / l1 - 200)))``, computed as ``expit`` so it never overflows.
-    A non-positive or numerically zero ``l1`` (a singular C: some motion slips freely) gives
-    exactly 0.0.
+    ``1 / (1 + exp(0.05 * (l6 / l1 - 200)))`` with ``l1`` the smallest and ``l6`` the largest,
+    computed as ``expit`` so it never overflows. A non-positive or numerically zero ``l1`` (a
+    singular C: some motion slips freely) gives exactly 0.0.
     """
     lam = np.asarray(eigenvalues, dtype=np.float64)
-    l1, l6 = lam[..., 0], lam[..., -1]
+    if lam.ndim == 0 or lam.shape[-1] != 6 or not np.all(np.isfinite(lam)):
+        raise ValueError(f"eigenvalues: expected finite values of shape (..., 6), found shape "
+                         f"{lam.shape}")
+    l1, l6 = lam.min(axis=-1), lam.max(axis=-1)
     singular = (l1 <= 1e-12 * np.abs(l6)) | (l6 <= 0)
     with np.errstate(divide="ignore", invalid="ignore"):
         ratio = np.where(singular, np.inf, l6 / np.where(singular, 1.0, l1))

@@ -83,6 +83,11 @@ def test_score_formula_and_overflow_safety():
         assert stability.score(np.diag([0.0, 1, 1, 1, 1, 1])) == 0.0
         assert stability.score(np.diag([-1.0, 1, 1, 1, 1, 1])) == 0.0
         assert stability.score(np.zeros((6, 6))) == 0.0
+    # Eigenvalues in any order: the smallest and the largest decide.
+    assert stability.score_from_eigenvalues([100.0, 2, 3, 1, 5, 4]) == pytest.approx(expected)
+    assert stability.score_from_eigenvalues([1.0, 0, 1, 1, 1, 1]) == 0.0
+    with pytest.raises(ValueError, match="eigenvalues"):
+        stability.score_from_eigenvalues([1.0, 2, 3])
 
 
 def test_group_scores_equal_covariance_of_concatenated_points(rng):
