@@ -12,6 +12,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from stablepose.checks import positive
+
 __all__ = ["Camera", "depth_to_points", "project", "organized_normals"]
 
 
@@ -71,8 +73,7 @@ class Camera:
 
     def scaled(self, factor: float) -> Camera:
         """The same camera with the image resized by ``factor`` (e.g. 0.5 for half size)."""
-        if factor <= 0:
-            raise ValueError(f"scaled: factor must be positive, found {factor}")
+        factor = positive(factor, "factor")
         K = self.K.copy()
         K[:2] *= factor
         return Camera(K, round(self.width * factor), round(self.height * factor))

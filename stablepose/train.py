@@ -462,8 +462,11 @@ def load_run(path, map_location="cpu") -> tuple[StablePoseNet, TrainConfig]:
                                 f"`stablepose train --data DIR --out RUN`")
     ckpt = read_checkpoint(path, map_location=map_location)
     known = {f.name for f in fields(TrainConfig)}
-    config = TrainConfig(**{k: v for k, v in ckpt["config"].items() if k in known})
-    net = _build_model(config)
+    try:
+        config = TrainConfig(**{k: v for k, v in ckpt["config"].items() if k in known})
+        net = _build_model(config)
+    except (TypeError, ValueError) as error:
+        raise ValueError(f"{path}: its configuration does not build a network: {error}") from None
     _load_weights(net, ckpt["model"], path)
     with torch.no_grad():
         for tensor in net.state_dict().values():

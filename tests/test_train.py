@@ -100,6 +100,11 @@ def test_unreadable_checkpoints_are_refused_clearly(baseline, data_dir, tmp_path
     with pytest.raises(ValueError, match="no_config.pt: not a `stablepose train` checkpoint.*"
                                          "'config'"):
         load_model(tmp_path / "no_config.pt")
+    ckpt = torch.load(run / "best.pt", weights_only=True)
+    ckpt["config"]["profile"] = "huge"
+    torch.save(ckpt, tmp_path / "huge.pt")
+    with pytest.raises(ValueError, match="huge.pt: its configuration does not build"):
+        load_model(tmp_path / "huge.pt")
     torch.save([1, 2], tmp_path / "list.pt")
     with pytest.raises(ValueError, match="list.pt: not a `stablepose train` checkpoint"):
         load_model(tmp_path / "list.pt")
