@@ -4,7 +4,9 @@ from __future__ import annotations
 
 import math
 
-__all__ = ["positive"]
+import numpy as np
+
+__all__ = ["positive", "integer", "weights"]
 
 
 def positive(value, name: str) -> float:
@@ -16,3 +18,22 @@ def positive(value, name: str) -> float:
     if not math.isfinite(v) or v <= 0:
         raise ValueError(f"{name}: expected a positive finite number, found {value!r}")
     return v
+
+
+def integer(value, name: str, minimum: int = 0) -> int:
+    """``value`` as an int if it is an integer (not a bool) of at least ``minimum``, else a
+    ValueError naming it."""
+    if isinstance(value, (bool, np.bool_)) or not isinstance(value, (int, np.integer)) \
+            or value < minimum:
+        raise ValueError(f"{name}: expected an integer >= {minimum}, found {value!r}")
+    return int(value)
+
+
+def weights(values, count: int, name: str = "weights") -> np.ndarray:
+    """``(count,)`` float64 weights if they are finite, non-negative and not all zero, else a
+    ValueError naming them."""
+    w = np.asarray(values, dtype=np.float64)
+    if w.shape != (count,) or not np.all(np.isfinite(w)) or np.any(w < 0) or w.sum() <= 0:
+        raise ValueError(f"{name}: expected {count} finite non-negative values, not all zero, "
+                         f"found {np.asarray(values)!r}")
+    return w

@@ -9,6 +9,9 @@ from __future__ import annotations
 
 import numpy as np
 
+from stablepose.checks import integer
+from stablepose.checks import weights as check_weights
+
 __all__ = [
     "make_transform",
     "split_transform",
@@ -67,17 +70,20 @@ def check_pose(T, name: str = "T") -> np.ndarray:
     return check_rigid(T, name)
 
 
-def check_symmetries(symmetries, name: str = "symmetries") -> np.ndarray:
+def check_symmetries(symmetries, name: str = "symmetries", tol: float = 1e-6) -> np.ndarray:
     """Validate a symmetry set ``(S, 4, 4)``: rigid model-frame transforms, the identity among
     them (every caller compares against the ground truth itself as one of the set), S >= 1.
 
-    Returns the set as float64; raises a ValueError naming ``name`` otherwise.
+    Returns the set as float64, ``None`` as the identity alone ``(1, 4, 4)``; raises a
+    ValueError naming ``name`` otherwise.
     """
+    if symmetries is None:
+        return np.eye(4)[None]
     if np.ndim(symmetries) != 3 or len(symmetries) == 0:
         raise ValueError(f"{name}: expected a non-empty list of 4x4 transforms, found shape "
                          f"{np.shape(symmetries)}")
-    S = check_rigid(symmetries, name)
-    if not np.any(np.abs(S - np.eye(4)).max(axis=(1, 2)) <= 1e-9):
+    S = check_rigid(symmetries, name, tol)
+    if not np.any(np.abs(S - np.eye(4)).max(axis=(1, 2)) <= tol):
         raise ValueError(f"{name}: expected the identity among the {len(S)} transforms (a "
                          f"symmetry set includes the pose itself; see "
                          f"data.symmetry.symmetry_transforms)")
@@ -192,14 +198,7 @@ def quat_mean(quats, weights=None) -> np.ndarray:
     q = _normalize_quat(quats)
     if q.ndim != 2 or len(q) == 0:
         raise ValueError(f"quats: expected shape (N, 4) with N >= 1, found {np.shape(quats)}")
-    if weights is None:
-        w = np.ones(len(q))
-    else:
-        w = np.asarray(weights, dtype=np.float64)
-        if w.shape != (len(q),):
-            raise ValueError(f"weights: expected shape ({len(q)},), found {w.shape}")
-        if not np.all(np.isfinite(w)) or np.any(w < 0) or w.sum() <= 0:
-            raise ValueError("weights: must be finite, non-negative and not all zero")
+    w = np.ones(len(q)) if weights is None else check_weights(weights, len(q))
     M = np.einsum("n,ni,nj->ij", w, q, q)
     _, vecs = np.linalg.eigh(M)
     mean = vecs[:, -1]
@@ -268,8 +267,5 @@ def random_rotation(rng: np.random.Generator, size: int | None = None) -> np.nda
     """
     if not isinstance(rng, np.random.Generator):
         raise ValueError(f"rng: expected a numpy Generator, found {type(rng).__name__}")
-    if size is not None and (isinstance(size, bool) or not isinstance(size, (int, np.integer))
-                             or size < 0):
-        raise ValueError(f"size: expected None or a non-negative integer, found {size!r}")
-    q = rng.normal(size=(4,) if size is None else (size, 4))
+    q = rng.normal(size=(4,) if size is None else (integer(size, "size"), 4))
     return quat_to_matrix(q)

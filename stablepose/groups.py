@@ -19,6 +19,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from stablepose import stability
+from stablepose.checks import integer
 from stablepose.patches.types import Patch
 
 __all__ = ["PatchGroup", "sample_groups", "STRATEGIES", "DEFAULT_THRESHOLDS"]
@@ -81,12 +82,9 @@ def sample_groups(patches: Sequence[Patch], k: int = 3, strategy: str = "stabili
         raise ValueError(f"k: expected 1, 2, 3 or 5 patches per group, found {k}")
     if strategy not in STRATEGIES:
         raise ValueError(f"strategy: expected one of {STRATEGIES}, found {strategy!r}")
-    if max_groups is not None and (not isinstance(max_groups, (int, np.integer))
-                                   or max_groups < 0):
-        raise ValueError(f"max_groups: expected None or an integer >= 0, found {max_groups!r}")
-    if not isinstance(max_combinations, (int, np.integer)) or max_combinations < 1:
-        raise ValueError(f"max_combinations: expected an integer >= 1, found "
-                         f"{max_combinations!r}")
+    if max_groups is not None:
+        integer(max_groups, "max_groups")
+    integer(max_combinations, "max_combinations", 1)
     thr = DEFAULT_THRESHOLDS[strategy] if threshold is None else float(threshold)
     usable = [i for i, p in enumerate(patches) if len(p.points) > 0]
     if len(usable) < k:

@@ -11,6 +11,7 @@ from collections.abc import Callable
 
 import numpy as np
 
+from stablepose.checks import integer
 from stablepose.geometry import perpendicular_basis
 
 __all__ = [
@@ -101,9 +102,7 @@ def stability_table(n_points: int = 2000, seed: int = 0) -> str:
     """The ``stablepose stability`` table: eigenvalues, slippable DoFs and score per shape."""
     from stablepose.stability import analyze
 
-    if isinstance(n_points, bool) or not isinstance(n_points, (int, np.integer)) or n_points < 6:
-        raise ValueError(f"n_points: expected an integer >= 6 (six DoFs need six points), "
-                         f"found {n_points!r}")
+    integer(n_points, "n_points", 6)  # six DoFs need six points
     rng = np.random.default_rng(seed)
     header = (f"{'shape':<24} {'eigenvalues l1..l6 (normalised C)':<56} "
               f"{'slippable':>9} {'score':>7}")

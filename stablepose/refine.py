@@ -88,7 +88,7 @@ import open3d as o3d
 from scipy.spatial import ConvexHull, QhullError
 from scipy.spatial.distance import pdist
 
-from stablepose.checks import positive
+from stablepose.checks import integer, positive
 from stablepose.geometry import check_pose
 
 __all__ = ["ICP_STAGES", "MAX_SCENE_POINTS", "COARSE_MODEL_POINTS", "CULL_EVERY", "CONVERGED",
@@ -392,9 +392,7 @@ class IcpScene:
                  diameter):
         """The checked model cloud, diameter and stage distances of a refinement."""
         _check_method(method, self.normals)
-        if isinstance(iterations, bool) or not isinstance(iterations, (int, np.integer)) \
-                or iterations < 1:
-            raise ValueError(f"iterations: expected a positive integer, found {iterations!r}")
+        integer(iterations, "iterations", 1)
         model, model_n = check_cloud(model_points, model_normals, "model")
         diameter = cloud_diameter(model) if diameter is None else positive(diameter, "diameter")
         return model, model_n, diameter, _distances(max_correspondence, diameter)

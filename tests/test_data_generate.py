@@ -192,7 +192,7 @@ def test_refuses_a_folder_it_did_not_generate(tmp_path):
 
 @pytest.mark.parametrize("seed", [-1, 1.5, True])
 def test_bad_seed_is_refused_before_anything_is_written(tmp_path, seed):
-    with pytest.raises(ValueError, match="seed: expected a non-negative integer"):
+    with pytest.raises(ValueError, match="seed: expected an integer >= 0"):
         generate(tmp_path / "out", "tiny", seed=seed, progress=False)
     assert not (tmp_path / "out").exists()
 

@@ -32,6 +32,7 @@ import numpy as np
 import trimesh
 
 from stablepose.camera import Camera, depth_to_points, organized_normals
+from stablepose.checks import integer
 from stablepose.data.render import Renderer, SensorModel
 from stablepose.geometry import check_pose
 
@@ -133,10 +134,7 @@ def model_cloud(mesh: trimesh.Trimesh, n_points: int, seed) -> tuple[np.ndarray,
     if not isinstance(mesh, trimesh.Trimesh) or len(mesh.faces) == 0:
         raise ValueError(f"mesh: expected a non-empty trimesh.Trimesh, found "
                          f"{type(mesh).__name__}")
-    if isinstance(n_points, bool) or not isinstance(n_points, (int, np.integer)) \
-            or n_points < 1:
-        raise ValueError(f"n_points: expected a positive integer, found {n_points!r}")
-    points, faces = trimesh.sample.sample_surface(mesh, int(n_points),
+    points, faces = trimesh.sample.sample_surface(mesh, integer(n_points, "n_points", 1),
                                                   seed=np.random.default_rng(seed))
     return np.asarray(points, dtype=np.float64), np.asarray(mesh.face_normals[faces],
                                                             dtype=np.float64)

@@ -23,7 +23,7 @@ import numpy as np
 import open3d as o3d
 
 from stablepose.baselines import BaselineResult
-from stablepose.checks import positive
+from stablepose.checks import integer, positive
 from stablepose.refine import check_cloud, cloud_diameter, open3d_quiet_serial, refine_icp
 
 __all__ = ["FPFHEstimator", "MIN_SCENE_POINTS"]
@@ -79,17 +79,11 @@ class FPFHEstimator:
         self.voxel = 0.05 * self.diameter if voxel is None else positive(voxel, "voxel")
         self.feature_radius = positive(feature_radius, "feature_radius") * self.voxel
         self.ransac_distance = positive(ransac_distance, "ransac_distance") * self.voxel
-        if isinstance(max_iterations, bool) or not isinstance(max_iterations, (int, np.integer)) \
-                or max_iterations < 1:
-            raise ValueError(f"max_iterations: expected a positive integer, found "
-                             f"{max_iterations!r}")
-        self.max_iterations = int(max_iterations)
+        self.max_iterations = integer(max_iterations, "max_iterations", 1)
         if not 0.0 < float(confidence) < 1.0:
             raise ValueError(f"confidence: expected a number in (0, 1), found {confidence!r}")
         self.confidence = float(confidence)
-        if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
-            raise ValueError(f"seed: expected a non-negative integer, found {seed!r}")
-        self.seed = int(seed)
+        self.seed = integer(seed, "seed")
         self.refine = bool(refine)
         self.model_points, self.model_normals = points, normals
         self._model, self._model_features = _features(points, normals, self.voxel,

@@ -44,7 +44,7 @@ import cv2
 import numpy as np
 
 from stablepose.baselines import BaselineResult
-from stablepose.checks import positive
+from stablepose.checks import integer, positive
 from stablepose.refine import ICP_STAGES, IcpScene, check_cloud, cloud_diameter, evaluate_fit
 
 __all__ = ["PPFEstimator", "MIN_SCENE_POINTS", "MIN_EXTENT"]
@@ -111,10 +111,7 @@ class PPFEstimator:
         if self.scene_step > 1:
             raise ValueError(f"scene_step: expected a fraction in (0, 1], found {scene_step!r}")
         self.scene_distance = positive(scene_distance, "scene_distance")
-        if isinstance(n_hypotheses, bool) or not isinstance(n_hypotheses, (int, np.integer)) \
-                or n_hypotheses < 1:
-            raise ValueError(f"n_hypotheses: expected a positive integer, found {n_hypotheses!r}")
-        self.n_hypotheses = int(n_hypotheses)
+        self.n_hypotheses = integer(n_hypotheses, "n_hypotheses", 1)
         self.refine = bool(refine)
         self.diameter = cloud_diameter(points) if diameter is None else positive(diameter,
                                                                                 "diameter")

@@ -50,6 +50,7 @@ import trimesh
 
 from stablepose import __version__
 from stablepose.camera import Camera
+from stablepose.checks import integer
 from stablepose.data import bop
 from stablepose.data.render import SensorModel
 from stablepose.data.scenes import make_scene
@@ -200,8 +201,7 @@ def generate(out, preset: str = "tiny", seed: int = 0, models=None, workers: int
         raise ValueError(f"preset: expected one of {sorted(PRESETS)}, found {preset!r}")
     if int(workers) < 1:
         raise ValueError(f"workers: expected at least 1, found {workers}")
-    if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
-        raise ValueError(f"seed: expected a non-negative integer, found {seed!r}")
+    integer(seed, "seed")
     spec, out = PRESETS[preset], Path(out)
     parts = load_parts(models)  # a bad --models folder fails here, before anything is written
     camera = Camera.tless_primesense().scaled(spec.image_scale)
