@@ -260,7 +260,7 @@ def per_dof_errors(T_est, T_gt, model_points, symmetries=None) -> np.ndarray:
     pts = np.asarray(model_points, dtype=np.float64)
     if pts.ndim != 2 or pts.shape[1] != 3 or len(pts) == 0:
         raise ValueError(f"model_points: expected shape (N, 3) with N >= 1, found {pts.shape}")
-    S = np.eye(4)[None] if symmetries is None else check_symmetries(symmetries)
+    S = check_symmetries(symmetries)
     candidates = T_gt @ S                                                    # (S, 4, 4)
     posed = np.einsum("sij,nj->sni", candidates[:, :3, :3], pts) + candidates[:, None, :3, 3]
     dist = np.linalg.norm(posed - apply(T_est, pts)[None], axis=2).mean(axis=1)

@@ -26,6 +26,8 @@ from pathlib import Path
 import numpy as np
 
 from stablepose import geometry
+from stablepose.checks import integer
+from stablepose.checks import weights as check_weights
 from stablepose.data.bop import SYMMETRY_CLASSES, symmetry_class
 
 __all__ = ["reconcile_symmetric", "average_poses", "pose_from_axis", "average_axes",
@@ -53,15 +55,6 @@ def _check_poses(poses, name: str = "poses") -> np.ndarray:
     return geometry.check_rigid(poses, name)
 
 
-def _check_weights(weights, count: int) -> np.ndarray:
-    """``(count,)`` float64 weights, checked finite, non-negative and not all zero."""
-    w = np.asarray(weights, dtype=np.float64)
-    if w.shape != (count,) or not np.all(np.isfinite(w)) or np.any(w < 0) or w.sum() <= 0:
-        raise ValueError(f"weights: expected {count} finite non-negative values, not all "
-                         f"zero, found {np.asarray(weights)!r}")
-    return w
-
-
 def reconcile_symmetric(poses, symmetries, reference) -> np.ndarray:
     """Replace each pose by its symmetric equivalent whose rotation is closest to ``reference``.
 
@@ -75,8 +68,6 @@ def reconcile_symmetric(poses, symmetries, reference) -> np.ndarray:
         to ``reference``.
     """
     T = _check_poses(poses)
-    if symmetries is None:
-        return T.copy()
     S = geometry.check_symmetries(symmetries)
     ref = _check_poses(np.asarray(reference)[None], "reference")[0]
     candidates = T[:, None] @ S[None]                                     # (G, S, 4, 4)
@@ -97,7 +88,7 @@ def average_poses(poses, weights=None, symmetries=None) -> np.ndarray:
         symmetries: (S, 4, 4) model-frame symmetry transforms, or None for none.
     """
     T = _check_poses(poses)
-    w = np.ones(len(T)) if weights is None else _check_weights(weights, len(T))
+    w = np.ones(len(T)) if weights is None else check_weights(weights, len(T))
     T = reconcile_symmetric(T, symmetries, T[int(np.argmax(w))])
     q = geometry.matrix_to_quat(T[:, :3, :3])
     R = geometry.quat_to_matrix(geometry.quat_mean(q, w))
@@ -163,7 +154,7 @@ def average_axes(points, directions, weights, reference_point) -> tuple[np.ndarr
                          f"{reference.shape}")
     if not (np.all(np.isfinite(p)) and np.all(np.isfinite(d)) and np.all(np.isfinite(reference))):
         raise ValueError("average_axes: points, directions and reference_point must be finite")
-    w = _check_weights(weights, len(p))
+    w = check_weights(weights, len(p))
     length = np.linalg.norm(d, axis=1, keepdims=True)
     if np.any(length < 1e-12):
         raise ValueError("directions: expected non-zero axis directions, found a zero row")
@@ -274,11 +265,9 @@ class StablePoseEstimator:
     def __init__(self, model, icp: bool = False, min_valid_px: int = 50, seed: int = 0):
         from stablepose.train import load_run
 
+        self.min_valid_px = integer(min_valid_px, "min_valid_px", 1)
         self.net, self.config = load_run(Path(model))
         self.icp = bool(icp)
-        if int(min_valid_px) < 1:
-            raise ValueError(f"min_valid_px: expected at least 1, found {min_valid_px}")
-        self.min_valid_px = int(min_valid_px)
         self.seed = int(seed)
 
     def estimate(self, depth, camera, mask, object_info, model_points=None,
@@ -456,10 +445,10 @@ class StablePoseEstimator:
         diameter = req["object_info"].get("diameter")
         extent = float(np.linalg.norm(np.ptp(np.asarray(req["model_points"], float), axis=0)))
         # The bounding box's diagonal lies between the diameter and sqrt(3) times it.
-        if diameter and not 0.5 * diameter <= extent <= 2 * diameter:
+        if diameter is not None and np.isfinite(diameter) \
+                and not 0.5 * diameter <= extent <= 2 * diameter:
             raise ValueError(f"model_points: their bounding box's diagonal is {extent:.4g}, the "
-                             f"object's diameter {diameter:.4g} m; expected metres, in the "
-                             f"model frame")
+                             f"object's diameter {diameter:.4g} m; expected metres")
         candidates = {"route": estimate.T_m2c, **estimate.head_poses}
         if estimate.route == "object fallback":
             turned = half_turns(estimate.T_m2c, req["model_points"])
@@ -524,9 +513,11 @@ def estimate_pose(depth, camera, mask, object_info, model, model_points=None,
     Args:
         depth: (H, W) metres, 0 or NaN where missing.
         camera: :class:`stablepose.camera.Camera` of the image.
-        mask: (H, W) bool, the object's visible pixels (from a detector or the ground truth).
+        mask: (H, W) bool, the object's visible pixels (from a detector or the ground truth);
+            integers work too when they are 0 outside and one value inside (BOP's 0/255 PNGs).
         object_info: the object's parsed ``models_info`` entry (metres): ``diameter``,
-            symmetries, ``symmetry_class`` (:meth:`stablepose.data.bop.BopDataset.models_info`).
+            symmetries, ``symmetry_class`` (:meth:`stablepose.data.bop.BopDataset.models_info`;
+            derived from the symmetries when absent).
         model: a :class:`StablePoseEstimator`, or a run folder / checkpoint to load.
         model_points, model_normals: (M, 3) model-frame points (and outward normals) for ICP.
         icp: refine with coarse-to-fine point-to-plane ICP.
@@ -535,6 +526,12 @@ def estimate_pose(depth, camera, mask, object_info, model, model_points=None,
         A :class:`PoseEstimate`. Bad observations (empty mask, no valid depth, too few
         pixels) give a status saying so and no pose, not an exception; an object without
         patches takes the whole-object fallback.
+
+    Raises:
+        ValueError: a malformed request, naming the argument: depth not (H, W) or not in
+            metres (median above ``MAX_DEPTH``), a camera that is not a ``Camera`` or not of
+            the image's size, a mask of another shape or a label image, an unknown
+            ``symmetry_class``, model points whose extent does not match the diameter.
     """
     estimator = model if isinstance(model, StablePoseEstimator) else StablePoseEstimator(model)
     return estimator.estimate(depth, camera, mask, object_info, model_points, model_normals,

@@ -97,10 +97,6 @@ def _check_points(points, name: str = "model_points") -> np.ndarray:
     return p
 
 
-def _check_symmetries(symmetries) -> np.ndarray:
-    return np.eye(4)[None] if symmetries is None else check_symmetries(symmetries)
-
-
 # ----------------------------------------------------------------------------- point errors
 
 def add(T_est, T_gt, model_points) -> float:
@@ -134,7 +130,7 @@ def adi(T_est, T_gt, model_points) -> float:
 
 def _symmetric_gt_points(T_gt, symmetries, points: np.ndarray, chunk: int):
     """Yield ``(k, N, 3)`` batches of the points under ``T_gt @ S_k``, k over the symmetries."""
-    poses = compose(check_pose(T_gt, "T_gt"), _check_symmetries(symmetries))
+    poses = compose(check_pose(T_gt, "T_gt"), check_symmetries(symmetries))
     for start in range(0, len(poses), chunk):
         P = poses[start:start + chunk]
         yield np.einsum("kij,nj->kni", P[:, :3, :3], points) + P[:, None, :3, 3]

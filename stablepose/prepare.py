@@ -424,6 +424,8 @@ def prepare_dataset(data_dir, split: str, settings: PrepareSettings, *,
          "sample_params": asdict(sample_params), "patch_params": asdict(patch_params),
          "models_sha256": models}, indent=2, sort_keys=True).encode())
     frames = [(s, i) for s in dataset.scene_ids() for i in dataset.image_ids(s)]
+    # Until this preparation completes, the folder must not pass for a complete cache.
+    (root / "frames.json").unlink(missing_ok=True)
     from tqdm import tqdm
 
     for scene_id, im_id in tqdm(frames, desc=f"prepare {split}", unit="frame",

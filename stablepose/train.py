@@ -428,10 +428,13 @@ def read_checkpoint(path, keys=("config", "model"), map_location="cpu") -> dict:
     """A checkpoint file of ``stablepose train`` as a dict, with at least ``keys``.
 
     Raises:
+        FileNotFoundError: no file at ``path``.
         ValueError: naming the file, when it cannot be read (truncated, empty, not a torch
             file) or is not a dict holding ``keys``.
     """
     path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"{path}: no checkpoint file there")
     try:
         ckpt = torch.load(path, map_location=map_location, weights_only=True)
     except Exception as error:  # torch raises RuntimeError, EOFError, KeyError, ... here

@@ -214,6 +214,15 @@ def test_writer_rejects_bad_input(tmp_path):
 
 # -- results CSV -----------------------------------------------------------------------
 
+def test_symmetry_class_reads_raw_and_parsed_entries():
+    half_turn = geometry.make_transform(geometry.rotation_about_axis([0, 0, 1], np.pi), [0, 0, 0])
+    assert bop.symmetry_class({"symmetries_discrete": [np.eye(4), half_turn]}) == "discrete"
+    raw = {"symmetries_discrete": [list(np.eye(4).ravel()), list(half_turn.ravel())]}
+    assert bop.symmetry_class(raw) == "discrete"          # 16 numbers, as models_info.json
+    assert bop.symmetry_class({"symmetries_discrete": [list(np.eye(4).ravel())]}) == "none"
+    assert bop.symmetry_class({"symmetries_continuous": [{"axis": [0, 0, 1]}]}) == "continuous"
+
+
 def test_broken_models_are_refused_clearly(tmp_path):
     with pytest.raises(ValueError, match="finite vertices"):
         bop.write_models(tmp_path, {1: np.array([[0, 0, 0], [np.nan, 0, 0], [1, 1, 1.0]])})
@@ -255,6 +264,13 @@ def test_results_round_trip(tmp_path):
     path.write_text("scene_id,im_id,obj_id,score,R,t,time\n1,2,3,0.5,2 0 0 0 2 0 0 0 2,1 2 3,1\n")
     with pytest.raises(ValueError, match="line 2: R: rotation part is not a rotation"):
         bop.read_results(path)
+    # Rotations rounded to three digits (as other methods' files may hold) read and write.
+    rounded = np.round(rows[0].T_m2c[:3, :3], 3)
+    path.write_text("scene_id,im_id,obj_id,score,R,t,time\n1,2,3,0.5,"
+                    + " ".join(str(v) for v in rounded.ravel()) + ",1 2 3,1\n")
+    bop.write_results(tmp_path / "again.csv", bop.read_results(path))
+    assert_close(bop.read_results(tmp_path / "again.csv")[0].T_m2c[:3, :3], rounded, atol=1e-12,
+                 what="rounded R")
     path.write_text("scene_id,im_id,obj_id,score,R,t,time\n1,2,3,nan,1 0 0 0 1 0 0 0 1,1 2 3,1\n")
     with pytest.raises(ValueError, match="line 2: key 'score'"):
         bop.read_results(path)

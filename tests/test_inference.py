@@ -258,7 +258,8 @@ def test_icp_checks_the_units_of_the_model_points(estimator, test_frames):
                              icp=True)
     plain = estimator.estimate(frame.depth, frame.camera, inst.mask_visib,
                                ds.models_info[inst.obj_id])
-    assert not far.refined and np.array_equal(far.T_m2c, plain.T_m2c)
+    assert not far.refined and far.refined_from == ""
+    assert np.array_equal(far.T_m2c, plain.T_m2c)
 
 
 def test_pointnet2_baseline_always_takes_the_object_route(tiny_dataset, test_frames, tmp_path):

@@ -146,7 +146,8 @@ def test_cache_is_reused_keyed_and_resumable(data_dir, cache):
     assert json.loads(index.read_text())["kept"] == kept
 
 
-def test_cache_follows_edits_and_removals_of_the_dataset(data_dir, cache, tmp_path):
+def test_cache_follows_edits_and_removals_of_the_dataset(data_dir, cache, tmp_path,
+                                                         monkeypatch):
     root = tmp_path / "data"
     shutil.copytree(data_dir, root)
     first = prepare_dataset(root, TRAIN_SPLIT, SETTINGS)
@@ -162,6 +163,18 @@ def test_cache_follows_edits_and_removals_of_the_dataset(data_dir, cache, tmp_pa
     annotations = json.loads(gt_path.read_text())
     annotations[str(im)][gt]["cam_t_m2c"][0] += 5.0
     gt_path.write_text(json.dumps(annotations))
+    # A re-preparation killed half-way leaves no folder that passes for a complete cache.
+    import stablepose.prepare as prepare_module
+
+    def killed(*args, **kwargs):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(prepare_module, "samples_from_frame", killed)
+    with pytest.raises(KeyboardInterrupt):
+        prepare_dataset(root, TRAIN_SPLIT, SETTINGS)
+    with pytest.raises(FileNotFoundError, match="not a complete prepared cache"):
+        PreparedDataset(first, "tiny")
+    monkeypatch.undo()
     assert prepare_dataset(root, TRAIN_SPLIT, SETTINGS) == first
     after = indices()
     edited = [index for index in before if before[index] != after[index]]

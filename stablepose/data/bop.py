@@ -254,7 +254,7 @@ def symmetry_class(info: Mapping) -> str:
     if info.get("symmetries_continuous"):
         return "continuous"
     discrete = [S for S in info.get("symmetries_discrete", [])
-                if not np.allclose(S, np.eye(4), atol=1e-9)]
+                if not np.allclose(np.reshape(S, (4, 4)), np.eye(4), atol=1e-9)]
     return "discrete" if discrete else "none"
 
 
@@ -822,7 +822,8 @@ def write_results(path, results: Iterable[PoseResult]) -> None:
     writer = csv.writer(buf, lineterminator="\n")
     writer.writerow(_CSV_HEADER)
     for i, r in enumerate(results):
-        R, t = split_transform(check_rigid(r.T_m2c, f"results[{i}].T_m2c"))
+        R, t = split_transform(check_rigid(r.T_m2c, f"results[{i}].T_m2c",
+                                           tol=ROTATION_TOLERANCE))
         if not np.isfinite(r.score):
             raise ValueError(f"results[{i}].score: expected a finite number, found {r.score}")
         writer.writerow([int(r.scene_id), int(r.im_id), int(r.obj_id), repr(float(r.score)),
