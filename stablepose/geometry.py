@@ -119,8 +119,12 @@ def compose(*transforms) -> np.ndarray:
 
 
 def invert(T) -> np.ndarray:
-    """Inverse of rigid transforms ``T (..., 4, 4)``, using ``R^T`` (exact for rotations)."""
-    R, t = split_transform(T)
+    """Inverse of rigid transforms ``T (..., 4, 4)``, using ``R^T`` (exact for rotations).
+
+    A ValueError names ``T`` when its rotation block is not a rotation to 1e-3 (a scaled
+    transform has no such inverse); rotations rounded as in BOP files pass.
+    """
+    R, t = split_transform(check_rigid(T, "T", tol=1e-3))
     Rt = np.swapaxes(R, -1, -2)
     return make_transform(Rt, -np.einsum("...ij,...j->...i", Rt, t))
 
@@ -182,7 +186,11 @@ def matrix_to_quat(R) -> np.ndarray:
     K[..., 0, 3] = K[..., 3, 0] = m[..., 2, 1] - m[..., 1, 2]
     K[..., 1, 3] = K[..., 3, 1] = m[..., 0, 2] - m[..., 2, 0]
     K[..., 2, 3] = K[..., 3, 2] = m[..., 1, 0] - m[..., 0, 1]
-    _, vecs = np.linalg.eigh(K / 3.0)
+    values, vecs = np.linalg.eigh(K / 3.0)
+    # The top eigenvalue is 1 for a rotation and 0 for R = 0: far from 1, no rotation is near.
+    if np.any(values[..., -1] < 0.5):
+        raise ValueError("R: not close to a rotation (e.g. all zeros); expected rotation "
+                         "matrices (..., 3, 3)")
     xyzw = vecs[..., :, -1]
     q = np.concatenate([xyzw[..., 3:], xyzw[..., :3]], axis=-1)
     return q * np.where(q[..., :1] < 0, -1.0, 1.0)

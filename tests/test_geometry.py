@@ -120,6 +120,8 @@ def test_perpendicular_basis_rejects_zero_and_batches():
     (lambda: g.quat_mean(np.ones((3, 4)), [1, -1, 1]), "weights"),
     (lambda: g.rotation_about_axis([0, 0, 0], 1.0), "axis"),
     (lambda: g.invert(np.full((4, 4), np.nan)), "NaN"),
+    (lambda: g.invert(np.diag([2.0, 2.0, 2.0, 1.0])), "not a rotation"),
+    (lambda: g.matrix_to_quat(np.zeros((3, 3))), "not close to a rotation"),
     (lambda: g.check_symmetries(np.zeros((0, 4, 4))), "non-empty"),
     (lambda: g.random_rotation(np.random.default_rng(0), -1), "size"),
     (lambda: g.check_symmetries([g.make_transform(np.eye(3), [0, 0, 1e-3])]), "identity"),
