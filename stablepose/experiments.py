@@ -7,6 +7,9 @@ classical depth-only peers (PPF + ICP, FPFH + RANSAC + ICP), and writes a report
 paper's numbers beside the measured ones, the CSVs behind every table and figure, and the
 figures. Output folder::
 
+    OUT/reproduce.json      what the folder's runs and rows were made from (profile, seed,
+                            epochs and caps, a digest of the dataset); a later call with other
+                            inputs is refused instead of reusing them
     OUT/data/               the generated dataset (unless --data is given)
     OUT/runs/NAME/          one training run per variant (stablepose.train run folders)
     OUT/targets/NAME.csv    per-target errors of each method (also the evaluation cache)
@@ -64,6 +67,7 @@ times were measured together and compare like for like.
 from __future__ import annotations
 
 import csv
+import hashlib
 import io
 import json
 import math
@@ -77,8 +81,9 @@ from pathlib import Path
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from stablepose.data.bop import BopDataset, atomic_write_bytes
-from stablepose.data.generate import TEST_SPLIT
+from stablepose.checks import integer
+from stablepose.data.bop import BopDataset, atomic_write_bytes, models_digest
+from stablepose.data.generate import TEST_SPLIT, TRAIN_SPLIT
 from stablepose.geometry import apply, check_pose, check_symmetries, invert, perpendicular_basis
 from stablepose.inference import ICP_HYPOTHESES
 from stablepose.metrics import (
@@ -222,7 +227,7 @@ def test_targets(dataset: BopDataset, min_visib_fract: float = MIN_VISIB_FRACT,
     if not targets:
         raise ValueError(f"dataset: no instance of {dataset} is at least "
                          f"{min_visib_fract:.0%} visible")
-    if max_targets is not None and len(targets) > max_targets:
+    if max_targets is not None and len(targets) > integer(max_targets, "max_targets", 1):
         keep = np.sort(np.random.default_rng(seed).permutation(len(targets))[:max_targets])
         targets = [targets[i] for i in keep]
     return targets
@@ -347,6 +352,18 @@ index among those the network saw, its kind ("plane" / "cylinder") and
 :func:`patch_dof_errors` in mm and degrees (patch frame: x, y, z are the patch's axes)."""
 
 
+def _target_instance(frame, target: Target):
+    """The frame's ground-truth instance a target names, checked to be the target's object."""
+    if not 0 <= target.gt_index < len(frame.instances):
+        raise ValueError(f"target {target}: gt_index out of range; image {frame.im_id} of scene "
+                         f"{frame.scene_id} has {len(frame.instances)} instances")
+    inst = frame.instances[target.gt_index]
+    if inst.obj_id != target.obj_id:
+        raise ValueError(f"target {target}: instance {target.gt_index} of image {frame.im_id} "
+                         f"(scene {frame.scene_id}) is object {inst.obj_id}, not {target.obj_id}")
+    return inst
+
+
 class _Evaluator:
     """Per-object models, points, symmetries and VSD renderers of a dataset, built once."""
 
@@ -380,7 +397,7 @@ class _Evaluator:
     def row(self, method: str, target: Target, frame, T_est, status: str, route: str,
             seconds: float, refined_from: str = "") -> dict:
         obj = self.object(target.obj_id)
-        inst = frame.instances[target.gt_index]
+        inst = _target_instance(frame, target)
         diameter = float(obj["info"]["diameter"])
         record = pose_errors(T_est, inst.T_m2c, obj["points"], diameter, camera=frame.camera,
                              symmetries=obj["symmetries"], depth_test=frame.depth,
@@ -403,7 +420,7 @@ class _Evaluator:
         object or an estimate without patch poses."""
         if self.object(target.obj_id)["info"].get("symmetry_class", "none") != "none":
             return []
-        T_gt = frame.instances[target.gt_index].T_m2c
+        T_gt = _target_instance(frame, target).T_m2c
         return [dict(method=method, scene_id=target.scene_id, im_id=target.im_id,
                      gt_index=target.gt_index, obj_id=target.obj_id, patch=i, kind=str(kind),
                      **dict(zip(DOF_FIELDS, (float(x) for x in _mm_deg(
@@ -464,7 +481,7 @@ def evaluate_run(run_dir, dataset: BopDataset, targets: Sequence[Target] | None 
                                          unit="frame", disable=not progress, leave=False):
         frame = dataset.frame(scene_id, im_id)
         requests = [dict(depth=frame.depth, camera=frame.camera,
-                         mask=frame.instances[t.gt_index].mask_visib,
+                         mask=_target_instance(frame, t).mask_visib,
                          object_info=evaluator.object(t.obj_id)["info"]) for t in group]
         if icp:
             for req, t in zip(requests, group, strict=True):
@@ -518,10 +535,10 @@ def evaluate_classical(dataset: BopDataset, method: str, targets: Sequence[Targe
         for (scene_id, im_id), group in _by_frame(targets).items():
             frame = dataset.frame(scene_id, im_id)
             for t in group:
+                mask = _target_instance(frame, t).mask_visib
                 estimator = cache[t.obj_id]     # trained here on first use, not timed
                 start = time.perf_counter()
-                points, normals, valid, _ = crop_object(frame.depth, frame.camera,
-                                                        frame.instances[t.gt_index].mask_visib)
+                points, normals, valid, _ = crop_object(frame.depth, frame.camera, mask)
                 crop_seconds = time.perf_counter() - start
                 result = estimator.estimate(points[valid], normals[valid])
                 rows.append(evaluator.row(method, t, frame, result.T_m2c if result.ok else None,
@@ -697,6 +714,34 @@ def _run_complete(run: Path, epochs: int) -> bool:
     return int(read_checkpoint(last, ("epoch",))["epoch"]) >= epochs
 
 
+def _dataset_digest(root: Path) -> str:
+    """sha256 (hex) of what a reproduction reads of a BOP dataset besides the images: its
+    models and the scene_gt / scene_camera files of its training and test splits."""
+    digest = hashlib.sha256(models_digest(root / "models").encode())
+    for split in (TRAIN_SPLIT, TEST_SPLIT):
+        for path in sorted((root / split).glob("*/scene_*.json")):
+            if path.name in ("scene_gt.json", "scene_camera.json"):
+                digest.update(f"{split}/{path.parent.name}/{path.name}".encode() + b"\0")
+                digest.update(path.read_bytes())
+    return digest.hexdigest()
+
+
+def _check_made_from(out: Path, made_from: dict) -> None:
+    """Record in ``out/reproduce.json`` what the folder's runs and rows are made from, or
+    raise a ValueError when an earlier call there recorded other inputs (its trained runs
+    and cached rows would be reused for a report about these). A folder from before the
+    record is adopted as it is."""
+    record = out / "reproduce.json"
+    if record.is_file():
+        found = json.loads(record.read_text())
+        if found != made_from:
+            diff = {k: (found.get(k), v) for k, v in made_from.items() if found.get(k) != v}
+            raise ValueError(f"{out}: holds a reproduction made from other inputs (recorded, "
+                             f"given: {diff}); choose another --out or delete that folder")
+        return
+    atomic_write_bytes(record, (json.dumps(made_from, indent=2, sort_keys=True) + "\n").encode())
+
+
 def _train_variant(variant: Variant, run: Path, data: Path, config, progress: bool) -> bool:
     """Train (or finish training) one variant; True if anything was trained."""
     from stablepose.train import train
@@ -769,6 +814,10 @@ def reproduce(profile: str = "tiny", out_dir="reproduce", data=None, seed: int =
     peers = list(CLASSICAL) if classical is None else list(classical)
     if any(p not in CLASSICAL for p in peers):
         raise ValueError(f"classical: expected names from {list(CLASSICAL)}, found {peers}")
+    for name, cap in (("max_samples", max_samples), ("max_classical_targets",
+                                                     max_classical_targets)):
+        if cap is not None:
+            integer(cap, name, 1)
     import torch
 
     # One torch thread, for the process (as stablepose.train sets it): the learned methods'
@@ -785,6 +834,10 @@ def reproduce(profile: str = "tiny", out_dir="reproduce", data=None, seed: int =
         generate(data, PROFILE_PRESETS[profile], seed=seed, progress=progress)
     data = Path(data)
     dataset = BopDataset(data, TEST_SPLIT)
+    _check_made_from(out, dict(profile=profile, seed=int(seed), epochs=epochs,
+                               max_samples=max_samples,
+                               max_classical_targets=max_classical_targets,
+                               dataset_sha256=_dataset_digest(data)))
     targets = test_targets(dataset)
 
     rows: dict[str, list[dict]] = {}

@@ -47,6 +47,7 @@ import numpy as np
 import torch
 from torch import distributed as dist
 
+from stablepose.checks import integer
 from stablepose.data.bop import atomic_write_bytes
 from stablepose.data.generate import TRAIN_SPLIT
 from stablepose.losses import stablepose_loss
@@ -133,6 +134,8 @@ class TrainConfig:
                 raise ValueError(f"{name}: expected >= 1, found {getattr(self, name)}")
         if self.warmup_epochs < 0:
             raise ValueError(f"warmup_epochs: expected >= 0, found {self.warmup_epochs}")
+        if self.max_samples is not None:
+            integer(self.max_samples, "max_samples", 1)
         if not 0 <= self.val_fraction < 1:
             raise ValueError(f"val_fraction: expected in [0, 1), found {self.val_fraction}")
         PrepareSettings(**self.prepare_settings_kwargs())  # validates strategy and caps

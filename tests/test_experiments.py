@@ -3,12 +3,15 @@
 from __future__ import annotations
 
 import csv
+import dataclasses
+import json
 import math
 
 import numpy as np
 import pytest
 
 from stablepose import cli, experiments
+from stablepose.data.bop import BopDataset
 from stablepose.data.symmetry import symmetry_transforms
 from stablepose.geometry import make_transform, random_rotation, rotation_about_axis
 from stablepose.inference import ICP_HYPOTHESES
@@ -299,6 +302,36 @@ def test_icp_rows_made_with_other_icp_settings_are_evaluated_again(reproduced, t
     (tmp_path / "targets" / "ppf.settings.json").unlink()  # a cache from before the settings
     assert experiments._cached_rows(tmp_path / "targets" / "ppf.csv", None,
                                     settings=experiments._icp_settings()) is None
+
+
+def test_a_folder_made_from_other_inputs_is_refused(reproduced):
+    """Reusing OUT with another seed, cap or dataset would report the first call's runs and
+    rows as this one's: refused, and nothing is written."""
+    out, _, _ = reproduced
+    before = {p: p.stat().st_mtime_ns for p in out.rglob("*") if p.is_file()}
+    for change, differs in ((dict(seed=5), "seed"), (dict(max_classical_targets=4),
+                                                     "max_classical_targets"),
+                            (dict(epochs=3), "epochs")):
+        kwargs = dict(data=out / "data", variants=VARIANTS, classical=["ppf"], epochs=2,
+                      max_classical_targets=3, progress=False) | change
+        with pytest.raises(ValueError, match=f"other inputs.*'{differs}'"):
+            experiments.reproduce("tiny", out, **kwargs)
+    assert {p: p.stat().st_mtime_ns for p in out.rglob("*") if p.is_file()} == before
+    assert json.loads((out / "reproduce.json").read_text())["seed"] == 0
+
+
+def test_targets_must_name_their_instance(reproduced):
+    out, _, _ = reproduced
+    dataset = BopDataset(out / "data", "test")
+    target = experiments.test_targets(dataset)[0]
+    wrong_object = dataclasses.replace(target, obj_id=target.obj_id + 1)
+    wrong_index = dataclasses.replace(target, gt_index=-1)
+    for bad, message in ((wrong_object, "is object"), (wrong_index, "out of range")):
+        with pytest.raises(ValueError, match=message):
+            experiments.evaluate_run(out / "runs" / "stablepose", dataset, [bad], "x", 0,
+                                     progress=False)
+    with pytest.raises(ValueError, match="max_targets"):
+        experiments.test_targets(dataset, max_targets=-1)
 
 
 def test_resuming_a_complete_reproduce_trains_nothing(reproduced):

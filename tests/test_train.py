@@ -88,6 +88,11 @@ def test_subnormal_weights_are_zero_after_loading(baseline, data_dir, tmp_path):
                                    load_model(tmp_path / "zero.pt")(batch).object_t, rtol=0, atol=0)
 
 
+def test_max_samples_must_be_positive():
+    with pytest.raises(ValueError, match="max_samples"):
+        TrainConfig(max_samples=-5)
+
+
 def test_unreadable_checkpoints_are_refused_clearly(baseline, data_dir, tmp_path):
     run, _ = baseline
     whole = (run / "best.pt").read_bytes()
