@@ -443,12 +443,6 @@ class StablePoseEstimator:
         if req.get("model_points") is None:
             raise ValueError("model_points: ICP refinement needs the object's model points")
         diameter = req["object_info"].get("diameter")
-        extent = float(np.linalg.norm(np.ptp(np.asarray(req["model_points"], float), axis=0)))
-        # The bounding box's diagonal lies between the diameter and sqrt(3) times it.
-        if diameter is not None and np.isfinite(diameter) \
-                and not 0.5 * diameter <= extent <= 2 * diameter:
-            raise ValueError(f"model_points: their bounding box's diagonal is {extent:.4g}, the "
-                             f"object's diameter {diameter:.4g} m; expected metres")
         candidates = {"route": estimate.T_m2c, **estimate.head_poses}
         if estimate.route == "object fallback":
             turned = half_turns(estimate.T_m2c, req["model_points"])
@@ -531,7 +525,8 @@ def estimate_pose(depth, camera, mask, object_info, model, model_points=None,
         ValueError: a malformed request, naming the argument: depth not (H, W) or not in
             metres (median above ``MAX_DEPTH``), a camera that is not a ``Camera`` or not of
             the image's size, a mask of another shape or a label image, an unknown
-            ``symmetry_class``, model points whose extent does not match the diameter.
+            ``symmetry_class``, model points whose extent does not match the diameter
+            (``refine.model_diameter``).
     """
     estimator = model if isinstance(model, StablePoseEstimator) else StablePoseEstimator(model)
     return estimator.estimate(depth, camera, mask, object_info, model_points, model_normals,

@@ -93,7 +93,7 @@ from stablepose.geometry import check_pose
 
 __all__ = ["ICP_STAGES", "MAX_SCENE_POINTS", "COARSE_MODEL_POINTS", "CULL_EVERY", "CONVERGED",
            "SCREEN_AFTER", "SCREEN_MARGIN", "METHODS", "check_cloud", "cloud_diameter",
-           "open3d_quiet_serial", "IcpScene", "evaluate_fit", "refine_icp"]
+           "model_diameter", "open3d_quiet_serial", "IcpScene", "evaluate_fit", "refine_icp"]
 
 #: Correspondence distances of the coarse-to-fine stages, as fractions of the diameter.
 ICP_STAGES = (0.3, 0.15, 0.05, 0.025)
@@ -179,6 +179,21 @@ def cloud_diameter(points) -> float:
     except QhullError:
         pass  # flat or degenerate cloud: all pairs (fine for the few points such clouds have)
     return float(pdist(p).max())
+
+
+def model_diameter(points: np.ndarray, diameter: float | None = None) -> float:
+    """The object's diameter in metres: :func:`cloud_diameter` of ``points`` (N, 3) when
+    ``diameter`` is None, else ``diameter`` checked positive and in line with the points'
+    extent, so that a diameter in millimetres (or points in other units) is refused."""
+    if diameter is None:
+        return cloud_diameter(points)
+    d = positive(diameter, "diameter")
+    diagonal = float(np.linalg.norm(np.ptp(np.asarray(points, dtype=np.float64), axis=0)))
+    # The bounding box's diagonal lies between the diameter and sqrt(3) times it.
+    if not 0.5 * d <= diagonal <= 2 * d:
+        raise ValueError(f"diameter: {d:.4g} does not fit the model points, whose bounding "
+                         f"box's diagonal is {diagonal:.4g}; expected both in metres")
+    return d
 
 
 # ----------------------------------------------------------------------------- Open3D glue
@@ -394,7 +409,7 @@ class IcpScene:
         _check_method(method, self.normals)
         integer(iterations, "iterations", 1)
         model, model_n = check_cloud(model_points, model_normals, "model")
-        diameter = cloud_diameter(model) if diameter is None else positive(diameter, "diameter")
+        diameter = model_diameter(model, diameter)
         return model, model_n, diameter, _distances(max_correspondence, diameter)
 
     def _stages(self, T, model, model_n, distances, stages, iterations, method,

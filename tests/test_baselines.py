@@ -17,6 +17,7 @@ from stablepose.data.render import SensorModel
 from stablepose.data.shapes import make_part
 from stablepose.geometry import invert, make_transform, random_rotation
 from stablepose.metrics import adi, re
+from stablepose.refine import cloud_diameter
 
 # l_bracket: asymmetric and planar, the kind of part PPF is made for. Two clean crops.
 PART = "l_bracket"
@@ -189,6 +190,8 @@ def test_bad_construction(bracket):
             cls(points, None)
         with pytest.raises(ValueError, match="model_points"):
             cls(points[:2], normals[:2])
+        with pytest.raises(ValueError, match="diameter: .* does not fit the model points"):
+            cls(points, normals, diameter=1000 * cloud_diameter(points))   # millimetres
     flat = np.c_[points[:, :2], np.zeros(len(points))]
     with pytest.raises(ValueError, match="extent"):
         PPFEstimator(flat, normals)

@@ -249,7 +249,7 @@ def test_icp_checks_the_units_of_the_model_points(estimator, test_frames):
     ds, frames = test_frames
     frame, inst = frames[0], frames[0].instances[0]
     points = ds.model_points(inst.obj_id, 200, 0)
-    with pytest.raises(ValueError, match="model_points: their bounding box"):
+    with pytest.raises(ValueError, match="diameter: .* does not fit the model points"):
         estimator.estimate(frame.depth, frame.camera, inst.mask_visib,
                            ds.models_info[inst.obj_id], model_points=points * 1000, icp=True)
     # Points in metres but a metre off the object: no fit, so the network's pose stays.

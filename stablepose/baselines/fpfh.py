@@ -24,7 +24,7 @@ import open3d as o3d
 
 from stablepose.baselines import BaselineResult
 from stablepose.checks import integer, positive
-from stablepose.refine import check_cloud, cloud_diameter, open3d_quiet_serial, refine_icp
+from stablepose.refine import check_cloud, model_diameter, open3d_quiet_serial, refine_icp
 
 __all__ = ["FPFHEstimator", "MIN_SCENE_POINTS"]
 
@@ -74,8 +74,7 @@ class FPFHEstimator:
         points, normals = check_cloud(model_points, model_normals, "model", min_points=4)
         if normals is None:
             raise ValueError("model_normals: FPFH needs model normals, found None")
-        self.diameter = cloud_diameter(points) if diameter is None else positive(diameter,
-                                                                                "diameter")
+        self.diameter = model_diameter(points, diameter)
         self.voxel = 0.05 * self.diameter if voxel is None else positive(voxel, "voxel")
         self.feature_radius = positive(feature_radius, "feature_radius") * self.voxel
         self.ransac_distance = positive(ransac_distance, "ransac_distance") * self.voxel

@@ -45,7 +45,7 @@ import numpy as np
 
 from stablepose.baselines import BaselineResult
 from stablepose.checks import integer, positive
-from stablepose.refine import ICP_STAGES, IcpScene, check_cloud, cloud_diameter, evaluate_fit
+from stablepose.refine import ICP_STAGES, IcpScene, check_cloud, evaluate_fit, model_diameter
 
 __all__ = ["PPFEstimator", "MIN_SCENE_POINTS", "MIN_EXTENT"]
 
@@ -113,8 +113,7 @@ class PPFEstimator:
         self.scene_distance = positive(scene_distance, "scene_distance")
         self.n_hypotheses = integer(n_hypotheses, "n_hypotheses", 1)
         self.refine = bool(refine)
-        self.diameter = cloud_diameter(points) if diameter is None else positive(diameter,
-                                                                                "diameter")
+        self.diameter = model_diameter(points, diameter)
         if np.ptp(points, axis=0).min() <= MIN_EXTENT * self.diameter:
             raise ValueError(f"model_points: PPF needs a model with extent along x, y and z, "
                              f"found extents {np.ptp(points, axis=0)} m")
