@@ -204,3 +204,11 @@ def test_render_is_exact_for_points_moved_with_the_pose():
     model = (points[valid] - T[:3, 3]) @ T[:3, :3]
     _, dist, _ = trimesh.proximity.closest_point(part.mesh, model[::50])
     assert dist.max() < 1e-6
+
+
+@pytest.mark.parametrize("field, value", [
+    ("disparity_step", 0.0), ("focal_baseline", 0.0), ("noise_a", float("nan")),
+    ("grazing_cos", 2.0), ("edge_jump", -1.0), ("edge_dropout", 1.5)])
+def test_sensor_model_refuses_settings_that_blank_the_image(field, value):
+    with pytest.raises(ValueError, match=f"SensorModel.{field}"):
+        rd.SensorModel(**{field: value})

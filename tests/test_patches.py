@@ -16,6 +16,7 @@ from stablepose.data.shapes import part_library
 from stablepose.patches import (
     Patch,
     PatchParams,
+    RansacParams,
     auto_cell_size,
     evaluate,
     extract_patches,
@@ -399,3 +400,22 @@ def test_organized_normals_agree_with_patch_normals(crops):
     pix = patch.pixels[ok.ravel()[patch.pixels]]
     cos = np.sum(n.reshape(-1, 3)[pix] * patch.normal, axis=1)
     assert np.median(cos) > 0.999
+
+
+@pytest.mark.parametrize("make, message", [
+    (lambda: PatchParams(stats_stride=-1), "stats_stride"),
+    (lambda: PatchParams(cell_size=6.0), "cell_size"),
+    (lambda: PatchParams(cell_size=0), "cell_size"),
+    (lambda: PatchParams(n_bins=0), "n_bins"),
+    (lambda: PatchParams(min_seed_cells=0), "min_seed_cells"),
+    (lambda: PatchParams(cylinder_iters=0), "cylinder_iters"),
+    (lambda: PatchParams(fit_max_points=0), "fit_max_points"),
+    (lambda: PatchParams(grow_cos=1.5), "grow_cos"),
+    (lambda: PatchParams(min_radius=0.6), "min_radius"),
+    (lambda: RansacParams(kinds=("planes",)), "kinds"),
+    (lambda: RansacParams(distance=0.0), "distance"),
+    (lambda: RansacParams(min_points=1), "min_points"),
+])
+def test_parameters_are_checked_when_made(make, message):
+    with pytest.raises(ValueError, match=message):
+        make()

@@ -19,6 +19,7 @@ readings at depth discontinuities and at grazing angles.
 from __future__ import annotations
 
 import functools
+import math
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -26,6 +27,7 @@ import open3d as o3d
 import trimesh
 
 from stablepose.camera import Camera
+from stablepose.checks import positive
 
 __all__ = ["RenderResult", "Renderer", "render", "SensorModel"]
 
@@ -261,6 +263,15 @@ class SensorModel:
         if not 0.0 <= self.edge_dropout <= 1.0:
             raise ValueError(f"SensorModel.edge_dropout: expected a probability, found "
                              f"{self.edge_dropout}")
+        if not 0.0 <= self.grazing_cos < 1.0:
+            raise ValueError(f"SensorModel.grazing_cos: expected a cosine in [0, 1), found "
+                             f"{self.grazing_cos}")
+        for name in ("noise_a", "noise_b", "noise_z0"):
+            if not (math.isfinite(getattr(self, name)) and getattr(self, name) >= 0):
+                raise ValueError(f"SensorModel.{name}: expected a finite value >= 0, found "
+                                 f"{getattr(self, name)}")
+        for name in ("focal_baseline", "disparity_step", "edge_jump"):
+            positive(getattr(self, name), f"SensorModel.{name}")
 
     @classmethod
     def noiseless(cls) -> SensorModel:

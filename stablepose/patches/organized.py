@@ -48,6 +48,7 @@ from scipy import ndimage
 from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import connected_components
 
+from stablepose.checks import integer, positive
 from stablepose.geometry import perpendicular_basis
 from stablepose.patches.types import Patch, cylinder_distance, cylinder_normals, plane_distance
 
@@ -137,6 +138,34 @@ class PatchParams:
     min_patch_pixels: int = 50
     fit_max_points: int = 20000
     seed: int = 0
+
+    def __post_init__(self):
+        if self.cell_size is not None:
+            integer(self.cell_size, "PatchParams.cell_size", 2)
+        if self.stats_stride is not None:
+            integer(self.stats_stride, "PatchParams.stats_stride", 1)
+        for name, least in (("n_bins", 1), ("min_seed_cells", 1), ("min_region_cells", 1),
+                            ("min_cylinder_cells", 3), ("cylinder_iters", 1), ("merge_gap", 0),
+                            ("min_patch_pixels", 1), ("fit_max_points", 3), ("seed", 0)):
+            integer(getattr(self, name), f"PatchParams.{name}", least)
+        for name in ("max_normal_noise_deg", "depth_jump", "sigma_coeff", "planar_k",
+                     "plane_ratio", "cylinder_k", "min_radius", "max_radius", "merge_k",
+                     "pixel_k"):
+            positive(getattr(self, name), f"PatchParams.{name}")
+        for name in ("normal_noise_percentile",):
+            if not 0 < getattr(self, name) <= 100:
+                raise ValueError(f"PatchParams.{name}: expected a percentile in (0, 100], "
+                                 f"found {getattr(self, name)}")
+        for name in ("min_valid_fraction", "grow_cos", "cylinder_min_inliers", "merge_cos"):
+            if not 0 < getattr(self, name) <= 1:
+                raise ValueError(f"PatchParams.{name}: expected a value in (0, 1], found "
+                                 f"{getattr(self, name)}")
+        if not (self.sigma_margin >= 0 and self.grow_slope >= 0):
+            raise ValueError(f"PatchParams: sigma_margin and grow_slope must be >= 0, found "
+                             f"{self.sigma_margin}, {self.grow_slope}")
+        if self.min_radius >= self.max_radius:
+            raise ValueError(f"PatchParams: min_radius {self.min_radius} must be below "
+                             f"max_radius {self.max_radius}")
 
 
 def auto_cell_size(height: int, width: int) -> int:
@@ -583,12 +612,10 @@ def _cells_of(p: np.ndarray, valid: np.ndarray, params: PatchParams):
     None when no valid pixel remains or the image is smaller than one cell.
     """
     H, W = valid.shape
-    c = params.cell_size or auto_cell_size(H, W)
-    if c < 2:
-        raise ValueError(f"params.cell_size: expected at least 2 pixels, found {c}")
+    c = auto_cell_size(H, W) if params.cell_size is None else params.cell_size
     if H < c or W < c or not valid.any():
         return None
-    stride = params.stats_stride or (2 if c >= 16 else 1)
+    stride = (2 if c >= 16 else 1) if params.stats_stride is None else params.stats_stride
     if c % stride:
         raise ValueError(f"params.stats_stride: must divide the cell size {c}, found {stride}")
     p0, valid0 = p, valid

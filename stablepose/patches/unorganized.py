@@ -26,6 +26,7 @@ from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import connected_components
 from scipy.spatial import cKDTree
 
+from stablepose.checks import integer, positive
 from stablepose.geometry import perpendicular_basis
 from stablepose.patches.types import Patch, cylinder_distance, cylinder_normals, plane_distance
 
@@ -63,6 +64,21 @@ class RansacParams:
     cluster_radius: float | None = None
     score_points: int = 2000
     cylinder_margin: float = 1.2
+
+    def __post_init__(self):
+        for name, least in (("min_points", 3), ("hypotheses", 1), ("max_patches", 1),
+                            ("score_points", 3)):
+            integer(getattr(self, name), f"RansacParams.{name}", least)
+        for name in ("distance", "min_radius", "max_radius", "cylinder_margin"):
+            positive(getattr(self, name), f"RansacParams.{name}")
+        if self.cluster_radius is not None:
+            positive(self.cluster_radius, "RansacParams.cluster_radius")
+        if not 0 < self.normal_cos <= 1:
+            raise ValueError(f"RansacParams.normal_cos: expected a cosine in (0, 1], found "
+                             f"{self.normal_cos}")
+        if not self.kinds or not set(self.kinds) <= {"plane", "cylinder"}:
+            raise ValueError(f"RansacParams.kinds: expected a non-empty subset of "
+                             f"('plane', 'cylinder'), found {self.kinds!r}")
 
 
 def _plane_hypotheses(p: np.ndarray, rng: np.random.Generator, h: int):
