@@ -125,10 +125,15 @@ def download(url: str, dest: Path, sha256: str | None = None, timeout: float = 3
 
     Raises:
         NoNetwork: the server could not be reached; the ``.part`` file is kept for a rerun.
-        ValueError: the server answered with an error status, or the checksum differs.
+        ValueError: the server answered with an error status, or the checksum of the
+            download (or of a ``dest`` already there) differs.
     """
     dest = Path(dest)
-    if dest.is_file():
+    if dest.is_file():  # downloaded earlier or copied in by hand: verified all the same
+        found = sha256_of(dest) if sha256 is not None else None
+        if found != sha256:
+            raise ValueError(f"{dest}: its sha256 {found} does not match the listed {sha256}; "
+                             f"delete it and run again")
         return dest
     dest.parent.mkdir(parents=True, exist_ok=True)
     part = dest.with_name(dest.name + ".part")
@@ -289,7 +294,8 @@ def main(argv: list[str] | None = None, base_url: str | None = None) -> int:
             try:
                 files = safe_extract(path, args.out / archive.into)
             except (ValueError, zipfile.BadZipFile, tarfile.TarError) as exc:
-                print(f"download_bop: {path}: {exc}", file=sys.stderr)
+                print(f"download_bop: {path}: {exc}; delete it and run again (a server's "
+                      f"error page saved as the archive looks like this)", file=sys.stderr)
                 return 2
             done_marker.write_text(f"{len(files)} files\n")
             if not args.keep_archives:

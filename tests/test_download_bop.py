@@ -153,3 +153,14 @@ def test_resumed_download_and_unpack(dl, tmp_path):
     finally:
         server.shutdown()
         server.server_close()
+
+
+def test_an_archive_already_there_is_verified(dl, tmp_path):
+    """An archive left by an earlier run or copied in by hand is checked like a download:
+    a server's error page saved under the archive's name is not unpacked again and again."""
+    dest = tmp_path / "lmo_base.zip"
+    dest.write_bytes(b"<html>503 Service Unavailable</html>")
+    with pytest.raises(ValueError, match="lmo_base.zip: its sha256 .* does not match.*delete"):
+        dl.download("http://127.0.0.1:9/unused", dest, sha256="0" * 64, quiet=True)
+    good = hashlib.sha256(dest.read_bytes()).hexdigest()
+    assert dl.download("http://127.0.0.1:9/unused", dest, sha256=good, quiet=True) == dest
