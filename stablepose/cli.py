@@ -221,7 +221,7 @@ def main(argv: list[str] | None = None) -> int:
         return 0
     try:
         return int(args.func(args) or 0)
-    except (ValueError, FileNotFoundError) as exc:
+    except (ValueError, OSError) as exc:  # OSError: missing files, --out on a file, ...
         print(f"stablepose {args.verb}: error: {exc}", file=sys.stderr)
         return 2
 

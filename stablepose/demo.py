@@ -31,6 +31,7 @@ from pathlib import Path
 import numpy as np
 
 from stablepose import geometry, metrics
+from stablepose.checks import integer
 from stablepose.data.bop import (
     SYMMETRY_CLASSES,
     atomic_write_bytes,
@@ -199,6 +200,7 @@ def run_demo(seed: int = 0, out="stablepose_demo", checkpoint=None, icp: bool = 
     from stablepose.data.shapes import part_library
     from stablepose.inference import StablePoseEstimator
 
+    integer(seed, "seed")
     start = time.perf_counter()
     checkpoint = Path(DEFAULT_CHECKPOINT if checkpoint is None else checkpoint)
     estimator = StablePoseEstimator(checkpoint, icp=icp)

@@ -35,7 +35,7 @@ from scipy.optimize import linprog
 from scipy.spatial import ConvexHull, HalfspaceIntersection, QhullError, cKDTree
 
 from stablepose.camera import Camera, depth_to_points, project
-from stablepose.checks import positive
+from stablepose.checks import integer, positive
 from stablepose.data.symmetry import symmetry_transforms
 from stablepose.geometry import (
     apply,
@@ -131,7 +131,7 @@ def adi(T_est, T_gt, model_points) -> float:
 def _symmetric_gt_points(T_gt, symmetries, points: np.ndarray, chunk: int):
     """Yield ``(k, N, 3)`` batches of the points under ``T_gt @ S_k``, k over the symmetries."""
     poses = compose(check_pose(T_gt, "T_gt"), check_symmetries(symmetries))
-    for start in range(0, len(poses), chunk):
+    for start in range(0, len(poses), integer(chunk, "chunk", 1)):
         P = poses[start:start + chunk]
         yield np.einsum("kij,nj->kni", P[:, :3, :3], points) + P[:, None, :3, 3]
 
@@ -366,6 +366,8 @@ def pose_errors(T_est, T_gt, model_points, diameter: float, *, camera: Camera | 
     """
     diameter = positive(diameter, "diameter")
     with_vsd = depth_test is not None
+    if camera is not None and not isinstance(camera, Camera):
+        raise ValueError(f"camera: expected a Camera, found {type(camera).__name__}")
     if with_vsd and (camera is None or (model is None and renderer is None)):
         raise ValueError("depth_test: VSD also needs the camera and the model or a renderer")
     width = camera.width if camera is not None else 640

@@ -212,3 +212,8 @@ def test_render_is_exact_for_points_moved_with_the_pose():
 def test_sensor_model_refuses_settings_that_blank_the_image(field, value):
     with pytest.raises(ValueError, match=f"SensorModel.{field}"):
         rd.SensorModel(**{field: value})
+
+
+def test_renderer_wants_a_list_of_meshes():
+    with pytest.raises(ValueError, match=r"Renderer\(\[mesh\]\)"):
+        rd.Renderer(trimesh.creation.box((0.05, 0.05, 0.05)))

@@ -483,6 +483,7 @@ def test_bad_input_raises_value_error():
         (metrics.mssd, (T, T, pts, [pose(t=(0, 0, 0.01))]), "identity"),
         (metrics.mspd, (T, T, pts, CAM, [pose(t=(0, 0, 0.01))]), "identity"),
         (metrics.mspd, (T, T, pts, "camera"), "camera"),
+        (metrics.mssd, (T, T, pts, None, -1), "chunk"),
         (metrics.mspd, (T, pose(t=(0, 0, -1)), pts, CAM), "behind"),
         (metrics.vsd, (T, T, np.zeros((10, 10)), CAM, None), "depth_test"),
         (metrics.vsd, (T, T, np.zeros((24, 32)), CAM, None), "model"),

@@ -106,6 +106,9 @@ class Renderer:
     """
 
     def __init__(self, meshes, face_surfaces=None):
+        if isinstance(meshes, trimesh.Trimesh):
+            raise ValueError("meshes: expected a list of trimesh meshes (Renderer([mesh]) for "
+                             "one), found a single Trimesh")
         meshes = list(meshes)
         if face_surfaces is None:
             face_surfaces = [None] * len(meshes)
