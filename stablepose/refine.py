@@ -186,7 +186,10 @@ def model_diameter(points: np.ndarray, diameter: float | None = None) -> float:
     ``diameter`` is None, else ``diameter`` checked positive and in line with the points'
     extent, so that a diameter in millimetres (or points in other units) is refused."""
     if diameter is None:
-        return cloud_diameter(points)
+        d = cloud_diameter(points)
+        if not d > 0:
+            raise ValueError("model_points: all points coincide (diameter 0)")
+        return d
     d = positive(diameter, "diameter")
     diagonal = float(np.linalg.norm(np.ptp(np.asarray(points, dtype=np.float64), axis=0)))
     # The bounding box's diagonal lies between the diameter and sqrt(3) times it.

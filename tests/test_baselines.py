@@ -192,6 +192,8 @@ def test_bad_construction(bracket):
             cls(points[:2], normals[:2])
         with pytest.raises(ValueError, match="diameter: .* does not fit the model points"):
             cls(points, normals, diameter=1000 * cloud_diameter(points))   # millimetres
+    with pytest.raises(ValueError, match="all points coincide"):
+        FPFHEstimator(np.zeros_like(points), normals)
     flat = np.c_[points[:, :2], np.zeros(len(points))]
     with pytest.raises(ValueError, match="extent"):
         PPFEstimator(flat, normals)

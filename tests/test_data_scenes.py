@@ -189,3 +189,12 @@ def test_look_at_and_bad_inputs():
         scenes.make_scene(PARTS, 0, n_objects=(4, 2))
     with pytest.raises(ValueError, match="n_objects"):
         scenes.make_scene(PARTS, 0, n_objects=(0, 0))
+
+
+@pytest.mark.parametrize("kwargs, message", [
+    (dict(n_objects=(1.5, 3)), "n_objects"), (dict(n_objects=(2,)), "n_objects"),
+    (dict(p_stable=5.0), "p_stable"), (dict(camera=np.eye(3)), "camera"),
+    (dict(sensor="kinect"), "sensor")])
+def test_bad_scene_settings_are_named(kwargs, message):
+    with pytest.raises(ValueError, match=message):
+        scenes.make_scene(shapes.part_library()[:2], np.random.default_rng(0), **kwargs)

@@ -30,6 +30,7 @@ import numpy as np
 import trimesh
 
 from stablepose.camera import Camera
+from stablepose.checks import integer
 from stablepose.data.render import Renderer, RenderResult, SensorModel
 from stablepose.data.shapes import Part
 from stablepose.geometry import (
@@ -284,10 +285,13 @@ def _bbox(mask: np.ndarray) -> tuple[int, int, int, int]:
 
 
 def _count_range(value, name: str) -> tuple[int, int]:
-    lo, hi = (value, value) if np.isscalar(value) else tuple(value)
-    if not (0 <= int(lo) <= int(hi)):
+    pair = (value, value) if np.isscalar(value) else tuple(value)
+    if len(pair) != 2:
+        raise ValueError(f"{name}: expected a count or (min, max), found {value!r}")
+    lo, hi = (integer(v, name) for v in pair)
+    if lo > hi:
         raise ValueError(f"{name}: expected (min, max) with 0 <= min <= max, found {value!r}")
-    return int(lo), int(hi)
+    return lo, hi
 
 
 def make_scene(parts: list[Part], rng: np.random.Generator, camera: Camera | None = None,
@@ -317,6 +321,11 @@ def make_scene(parts: list[Part], rng: np.random.Generator, camera: Camera | Non
     rng = np.random.default_rng(rng)
     camera = Camera.tless_primesense() if camera is None else camera
     sensor = SensorModel() if sensor is None else sensor
+    if not isinstance(camera, Camera) or not isinstance(sensor, SensorModel):
+        raise ValueError(f"camera, sensor: expected a Camera and a SensorModel (or None), found "
+                         f"{type(camera).__name__} and {type(sensor).__name__}")
+    if not 0.0 <= p_stable <= 1.0:
+        raise ValueError(f"p_stable: expected a probability, found {p_stable!r}")
     obj_lo, obj_hi = _count_range(n_objects, "n_objects")
     dis_lo, dis_hi = _count_range(n_distractors, "n_distractors")
     occ_lo, occ_hi = _count_range(n_occluders, "n_occluders")
