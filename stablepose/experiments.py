@@ -8,8 +8,8 @@ paper's numbers beside the measured ones, the CSVs behind every table and figure
 figures. Output folder::
 
     OUT/reproduce.json      what the folder's runs and rows were made from (profile, seed,
-                            epochs and caps, a digest of the dataset); a later call with other
-                            inputs is refused instead of reusing them
+                            epochs, training cap, a digest of the dataset); a later call with
+                            other inputs is refused instead of reusing them
     OUT/data/               the generated dataset (unless --data is given)
     OUT/runs/NAME/          one training run per variant (stablepose.train run folders)
     OUT/targets/NAME.csv    per-target errors of each method (also the evaluation cache)
@@ -716,11 +716,12 @@ def _run_complete(run: Path, epochs: int) -> bool:
 
 def _dataset_digest(root: Path) -> str:
     """sha256 (hex) of what a reproduction reads of a BOP dataset besides the images: its
-    models and the scene_gt / scene_camera files of its training and test splits."""
+    models and the scene_gt, scene_gt_info and scene_camera files of its training and test
+    splits."""
     digest = hashlib.sha256(models_digest(root / "models").encode())
     for split in (TRAIN_SPLIT, TEST_SPLIT):
         for path in sorted((root / split).glob("*/scene_*.json")):
-            if path.name in ("scene_gt.json", "scene_camera.json"):
+            if path.name in ("scene_gt.json", "scene_gt_info.json", "scene_camera.json"):
                 digest.update(f"{split}/{path.parent.name}/{path.name}".encode() + b"\0")
                 digest.update(path.read_bytes())
     return digest.hexdigest()
@@ -818,6 +819,10 @@ def reproduce(profile: str = "tiny", out_dir="reproduce", data=None, seed: int =
                                                      max_classical_targets)):
         if cap is not None:
             integer(cap, name, 1)
+    # Every variant's training configuration, built (and so checked) before anything is
+    # written: a bad seed or epoch count fails here.
+    configs = {name: variant_config(known[name], profile, seed=seed, epochs=epochs,
+                                    max_samples=max_samples) for name in names}
     import torch
 
     # One torch thread, for the process (as stablepose.train sets it): the learned methods'
@@ -834,9 +839,13 @@ def reproduce(profile: str = "tiny", out_dir="reproduce", data=None, seed: int =
         generate(data, PROFILE_PRESETS[profile], seed=seed, progress=progress)
     data = Path(data)
     dataset = BopDataset(data, TEST_SPLIT)
-    _check_made_from(out, dict(profile=profile, seed=int(seed), epochs=epochs,
-                               max_samples=max_samples,
-                               max_classical_targets=max_classical_targets,
+    # The values in force, not the arguments: a rerun that spells out a default agrees.
+    # (The classical peers' cap is not among them: their rows are redone when it changes.)
+    used = variant_config(VARIANTS[0], profile, seed=seed, epochs=epochs,
+                          max_samples=max_samples)
+    _check_made_from(out, dict(profile=profile, seed=int(used.seed), epochs=int(used.epochs),
+                               max_samples=None if used.max_samples is None
+                               else int(used.max_samples),
                                dataset_sha256=_dataset_digest(data)))
     targets = test_targets(dataset)
 
@@ -846,9 +855,7 @@ def reproduce(profile: str = "tiny", out_dir="reproduce", data=None, seed: int =
     call = datetime.now(timezone.utc).isoformat(timespec="microseconds")
     trained, measured, timings = [], {}, {}
     for name in names:
-        variant, run = known[name], out / "runs" / name
-        config = variant_config(variant, profile, seed=seed, epochs=epochs,
-                                max_samples=max_samples)
+        variant, run, config = known[name], out / "runs" / name, configs[name]
         tic = time.perf_counter()
         if _train_variant(variant, run, data, config, progress):
             trained.append(name)

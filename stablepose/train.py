@@ -136,6 +136,7 @@ class TrainConfig:
             raise ValueError(f"warmup_epochs: expected >= 0, found {self.warmup_epochs}")
         if self.max_samples is not None:
             integer(self.max_samples, "max_samples", 1)
+        integer(self.seed, "seed")
         if not 0 <= self.val_fraction < 1:
             raise ValueError(f"val_fraction: expected in [0, 1), found {self.val_fraction}")
         PrepareSettings(**self.prepare_settings_kwargs())  # validates strategy and caps

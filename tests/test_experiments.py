@@ -304,20 +304,24 @@ def test_icp_rows_made_with_other_icp_settings_are_evaluated_again(reproduced, t
                                     settings=experiments._icp_settings()) is None
 
 
-def test_a_folder_made_from_other_inputs_is_refused(reproduced):
-    """Reusing OUT with another seed, cap or dataset would report the first call's runs and
-    rows as this one's: refused, and nothing is written."""
+def test_a_folder_made_from_other_inputs_is_refused(reproduced, tmp_path):
+    """Reusing OUT with another seed, epoch count, training cap or dataset would report the
+    first call's runs and rows as this one's: refused, and nothing is written."""
     out, _, _ = reproduced
     before = {p: p.stat().st_mtime_ns for p in out.rglob("*") if p.is_file()}
-    for change, differs in ((dict(seed=5), "seed"), (dict(max_classical_targets=4),
-                                                     "max_classical_targets"),
-                            (dict(epochs=3), "epochs")):
+    for change, differs in ((dict(seed=5), "seed"), (dict(max_samples=4), "max_samples"),
+                            (dict(epochs=3), "epochs"), (dict(epochs=None), "epochs")):
         kwargs = dict(data=out / "data", variants=VARIANTS, classical=["ppf"], epochs=2,
                       max_classical_targets=3, progress=False) | change
         with pytest.raises(ValueError, match=f"other inputs.*'{differs}'"):
             experiments.reproduce("tiny", out, **kwargs)
     assert {p: p.stat().st_mtime_ns for p in out.rglob("*") if p.is_file()} == before
     assert json.loads((out / "reproduce.json").read_text())["seed"] == 0
+    # Bad arguments fail before the record is written, so the corrected call can follow.
+    with pytest.raises(ValueError, match="epochs"):
+        experiments.reproduce("tiny", tmp_path, data=out / "data", classical=[], epochs=0,
+                              progress=False)
+    assert not (tmp_path / "reproduce.json").exists()
 
 
 def test_targets_must_name_their_instance(reproduced):
