@@ -294,8 +294,10 @@ def main(argv: list[str] | None = None, base_url: str | None = None) -> int:
             try:
                 files = safe_extract(path, args.out / archive.into)
             except (ValueError, zipfile.BadZipFile, tarfile.TarError) as exc:
-                print(f"download_bop: {path}: {exc}; delete it and run again (a server's "
-                      f"error page saved as the archive looks like this)", file=sys.stderr)
+                hint = ("" if zipfile.is_zipfile(path) or tarfile.is_tarfile(path) else
+                        "; it is no archive (a server's error page saved under its name?): "
+                        "delete it and run again")
+                print(f"download_bop: {path}: {exc}{hint}", file=sys.stderr)
                 return 2
             done_marker.write_text(f"{len(files)} files\n")
             if not args.keep_archives:

@@ -187,10 +187,13 @@ def matrix_to_quat(R) -> np.ndarray:
     K[..., 1, 3] = K[..., 3, 1] = m[..., 0, 2] - m[..., 2, 0]
     K[..., 2, 3] = K[..., 3, 2] = m[..., 1, 0] - m[..., 0, 1]
     values, vecs = np.linalg.eigh(K / 3.0)
-    # The top eigenvalue is 1 for a rotation and 0 for R = 0: far from 1, no rotation is near.
-    if np.any(values[..., -1] < 0.5):
-        raise ValueError("R: not close to a rotation (e.g. all zeros); expected rotation "
-                         "matrices (..., 3, 3)")
+    # The top eigenvalue is 1 for a rotation (0 for R = 0, 2 for 2 I): far from 1, no
+    # rotation is near.
+    off = np.abs(values[..., -1] - 1.0) > 0.1
+    if np.any(off):
+        where = "" if off.ndim == 0 else f" (the first at index {np.argwhere(off)[0].tolist()})"
+        raise ValueError(f"R: {int(np.sum(off))} of {off.size} matrices not close to a "
+                         f"rotation{where}")
     xyzw = vecs[..., :, -1]
     q = np.concatenate([xyzw[..., 3:], xyzw[..., :3]], axis=-1)
     return q * np.where(q[..., :1] < 0, -1.0, 1.0)

@@ -193,8 +193,8 @@ def test_look_at_and_bad_inputs():
 
 @pytest.mark.parametrize("kwargs, message", [
     (dict(n_objects=(1.5, 3)), "n_objects"), (dict(n_objects=(2,)), "n_objects"),
-    (dict(p_stable=5.0), "p_stable"), (dict(camera=np.eye(3)), "camera"),
-    (dict(sensor="kinect"), "sensor")])
+    (dict(p_stable=5.0), "p_stable"), (dict(camera=np.eye(3)), "camera: expected a Camera"),
+    (dict(sensor="kinect"), "sensor: expected a SensorModel")])
 def test_bad_scene_settings_are_named(kwargs, message):
     with pytest.raises(ValueError, match=message):
         scenes.make_scene(shapes.part_library()[:2], np.random.default_rng(0), **kwargs)

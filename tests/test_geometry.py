@@ -122,6 +122,7 @@ def test_perpendicular_basis_rejects_zero_and_batches():
     (lambda: g.invert(np.full((4, 4), np.nan)), "NaN"),
     (lambda: g.invert(np.diag([2.0, 2.0, 2.0, 1.0])), "not a rotation"),
     (lambda: g.matrix_to_quat(np.zeros((3, 3))), "not close to a rotation"),
+    (lambda: g.matrix_to_quat(np.stack([np.eye(3), 2 * np.eye(3)])), r"index \[1\]"),
     (lambda: g.check_symmetries(np.zeros((0, 4, 4))), "non-empty"),
     (lambda: g.random_rotation(np.random.default_rng(0), -1), "size"),
     (lambda: g.check_symmetries([g.make_transform(np.eye(3), [0, 0, 1e-3])]), "identity"),

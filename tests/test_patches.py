@@ -415,6 +415,7 @@ def test_organized_normals_agree_with_patch_normals(crops):
     (lambda: RansacParams(kinds=("planes",)), "kinds"),
     (lambda: RansacParams(distance=0.0), "distance"),
     (lambda: RansacParams(min_points=1), "min_points"),
+    (lambda: PatchParams(grow_slope=-0.1), "grow_slope"),
 ])
 def test_parameters_are_checked_when_made(make, message):
     with pytest.raises(ValueError, match=message):

@@ -273,8 +273,10 @@ class SensorModel:
             if not (math.isfinite(getattr(self, name)) and getattr(self, name) >= 0):
                 raise ValueError(f"SensorModel.{name}: expected a finite value >= 0, found "
                                  f"{getattr(self, name)}")
-        for name in ("focal_baseline", "disparity_step", "edge_jump"):
+        for name in ("focal_baseline", "disparity_step"):
             positive(getattr(self, name), f"SensorModel.{name}")
+        if not self.edge_jump > 0:  # inf: no depth edges
+            raise ValueError(f"SensorModel.edge_jump: expected > 0, found {self.edge_jump}")
 
     @classmethod
     def noiseless(cls) -> SensorModel:

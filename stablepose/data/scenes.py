@@ -321,9 +321,11 @@ def make_scene(parts: list[Part], rng: np.random.Generator, camera: Camera | Non
     rng = np.random.default_rng(rng)
     camera = Camera.tless_primesense() if camera is None else camera
     sensor = SensorModel() if sensor is None else sensor
-    if not isinstance(camera, Camera) or not isinstance(sensor, SensorModel):
-        raise ValueError(f"camera, sensor: expected a Camera and a SensorModel (or None), found "
-                         f"{type(camera).__name__} and {type(sensor).__name__}")
+    if not isinstance(camera, Camera):
+        raise ValueError(f"camera: expected a Camera or None, found {type(camera).__name__}")
+    if not isinstance(sensor, SensorModel):
+        raise ValueError(f"sensor: expected a SensorModel or None, found "
+                         f"{type(sensor).__name__}")
     if not 0.0 <= p_stable <= 1.0:
         raise ValueError(f"p_stable: expected a probability, found {p_stable!r}")
     obj_lo, obj_hi = _count_range(n_objects, "n_objects")

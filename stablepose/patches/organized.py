@@ -148,7 +148,9 @@ class PatchParams:
                             ("min_cylinder_cells", 3), ("cylinder_iters", 1), ("merge_gap", 0),
                             ("min_patch_pixels", 1), ("fit_max_points", 3), ("seed", 0)):
             integer(getattr(self, name), f"PatchParams.{name}", least)
-        for name in ("max_normal_noise_deg", "depth_jump", "sigma_coeff", "planar_k",
+        if not self.depth_jump > 0:  # inf: no depth-jump test
+            raise ValueError(f"PatchParams.depth_jump: expected > 0, found {self.depth_jump}")
+        for name in ("max_normal_noise_deg", "sigma_coeff", "planar_k",
                      "plane_ratio", "cylinder_k", "min_radius", "max_radius", "merge_k",
                      "pixel_k"):
             positive(getattr(self, name), f"PatchParams.{name}")
@@ -160,9 +162,10 @@ class PatchParams:
             if not 0 < getattr(self, name) <= 1:
                 raise ValueError(f"PatchParams.{name}: expected a value in (0, 1], found "
                                  f"{getattr(self, name)}")
-        if not (self.sigma_margin >= 0 and self.grow_slope >= 0):
-            raise ValueError(f"PatchParams: sigma_margin and grow_slope must be >= 0, found "
-                             f"{self.sigma_margin}, {self.grow_slope}")
+        for name in ("sigma_margin", "grow_slope"):
+            if not getattr(self, name) >= 0:
+                raise ValueError(f"PatchParams.{name}: expected >= 0, found "
+                                 f"{getattr(self, name)}")
         if self.min_radius >= self.max_radius:
             raise ValueError(f"PatchParams: min_radius {self.min_radius} must be below "
                              f"max_radius {self.max_radius}")

@@ -73,9 +73,9 @@ class RansacParams:
             positive(getattr(self, name), f"RansacParams.{name}")
         if self.cluster_radius is not None:
             positive(self.cluster_radius, "RansacParams.cluster_radius")
-        if not 0 < self.normal_cos <= 1:
-            raise ValueError(f"RansacParams.normal_cos: expected a cosine in (0, 1], found "
-                             f"{self.normal_cos}")
+        if not 0 <= self.normal_cos <= 1:
+            raise ValueError(f"RansacParams.normal_cos: expected a cosine in [0, 1] (0: no "
+                             f"normal test), found {self.normal_cos}")
         if not self.kinds or not set(self.kinds) <= {"plane", "cylinder"}:
             raise ValueError(f"RansacParams.kinds: expected a non-empty subset of "
                              f"('plane', 'cylinder'), found {self.kinds!r}")
