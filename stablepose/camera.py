@@ -14,7 +14,23 @@ import numpy as np
 
 from stablepose.checks import positive
 
-__all__ = ["Camera", "depth_to_points", "project", "organized_normals"]
+__all__ = ["Camera", "depth_to_points", "project", "organized_normals", "MAX_DEPTH",
+           "check_metres"]
+
+#: Depths (metres) beyond which an image is taken to be in other units: depth sensors for
+#: object poses see up to a few metres.
+MAX_DEPTH = 50.0
+
+
+def check_metres(depth, name: str = "depth") -> None:
+    """A ValueError naming ``name`` when the median of the valid (finite, positive) values of
+    ``depth`` exceeds :data:`MAX_DEPTH`: millimetres or raw sensor units passed as metres."""
+    d = np.asarray(depth, dtype=np.float64)
+    valid = d[np.isfinite(d) & (d > 0)]
+    if len(valid) and np.median(valid) > MAX_DEPTH:
+        raise ValueError(f"{name}: median {np.median(valid):.4g} over its valid pixels, more "
+                         f"than {MAX_DEPTH:g} m; expected metres (millimetres or raw sensor "
+                         f"units? BOP's depth_scale converts them)")
 
 
 @dataclass(frozen=True)

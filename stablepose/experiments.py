@@ -79,6 +79,7 @@ from datetime import datetime, timezone
 from pathlib import Path
 
 import numpy as np
+import trimesh
 from scipy.spatial.transform import Rotation
 
 from stablepose.checks import integer
@@ -376,11 +377,16 @@ class _Evaluator:
             from stablepose.data.render import Renderer
 
             info = self.dataset.models_info[obj_id]
+            model = self.dataset.model(obj_id)
+            if not isinstance(model, trimesh.Trimesh):
+                raise ValueError(f"object {obj_id}: its model in {self.dataset.models_dir} is a "
+                                 f"point cloud (a PLY without faces); VSD renders the model, so "
+                                 f"the evaluation needs meshes")
             self._cache[obj_id] = dict(
                 info={**info, "obj_id": obj_id},
                 points=self.dataset.model_points(obj_id, MODEL_POINTS, self.seed),
                 symmetries=symmetry_transforms(info),
-                renderer=Renderer([self.dataset.model(obj_id)]))
+                renderer=Renderer([model]))
         return self._cache[obj_id]
 
     def peer_cloud(self, obj_id: int) -> tuple[np.ndarray, np.ndarray]:
@@ -830,8 +836,6 @@ def reproduce(profile: str = "tiny", out_dir="reproduce", data=None, seed: int =
     torch.set_num_threads(1)
     start = time.perf_counter()
     out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
-    (out / "targets").mkdir(exist_ok=True)
     if data is None:
         from stablepose.data.generate import generate
 
@@ -847,6 +851,7 @@ def reproduce(profile: str = "tiny", out_dir="reproduce", data=None, seed: int =
                                max_samples=None if used.max_samples is None
                                else int(used.max_samples),
                                dataset_sha256=_dataset_digest(data)))
+    (out / "targets").mkdir(exist_ok=True)
     targets = test_targets(dataset)
 
     rows: dict[str, list[dict]] = {}
@@ -925,9 +930,7 @@ def reproduce(profile: str = "tiny", out_dir="reproduce", data=None, seed: int =
             command = f"experiments.reproduce(...) with {extra}, like: {command}"
     seconds = time.perf_counter() - start
     report = _report(profile, data, seed, command, tables, summaries, figures,
-                     variant_config(VARIANTS[0], profile, seed=seed, epochs=epochs,
-                                    max_samples=max_samples),
-                     len(targets), len(classical_targets), names, seconds, trained, timings,
+                     used, len(targets), len(classical_targets), names, seconds, trained, timings,
                      patch_table, on_peer_targets, measured, call)
     atomic_write_bytes(out / "report.md", report.encode())
     return dict(report=str(out / "report.md"), out_dir=str(out), main=tables["main"],

@@ -26,6 +26,7 @@ from pathlib import Path
 import numpy as np
 
 from stablepose import geometry
+from stablepose.camera import check_metres
 from stablepose.checks import integer
 from stablepose.checks import weights as check_weights
 from stablepose.data.bop import SYMMETRY_CLASSES, symmetry_class
@@ -347,13 +348,9 @@ class StablePoseEstimator:
         if not mask.any():
             return None, "empty mask"
         observed = depth[mask]
-        observed = observed[np.isfinite(observed) & (observed > 0)]
-        if len(observed) == 0:
+        if not np.any(np.isfinite(observed) & (observed > 0)):
             return None, "no valid depth in the mask"
-        if np.median(observed) > MAX_DEPTH:
-            raise ValueError(f"depth: median {np.median(observed):.4g} in the mask, more than "
-                             f"{MAX_DEPTH:g} m; expected metres (millimetres or raw sensor "
-                             f"units? BOP's depth_scale converts them)")
+        check_metres(observed)
         points, normals, valid, offset = crop_object(depth, camera, mask)
         if valid.sum() < self.min_valid_px:
             return None, f"too few valid pixels ({int(valid.sum())} < {self.min_valid_px})"
@@ -461,11 +458,6 @@ class StablePoseEstimator:
         return estimate
 
 
-#: Depths (metres) beyond which an image is taken to be in other units: depth sensors for
-#: object poses see up to a few metres.
-MAX_DEPTH = 50.0
-
-
 def _checked_request(req: dict):
     """``(depth (H, W) float64, camera, mask (H, W) bool, object_info)`` of an estimate
     request, or a ValueError naming the argument that is malformed."""
@@ -523,7 +515,7 @@ def estimate_pose(depth, camera, mask, object_info, model, model_points=None,
 
     Raises:
         ValueError: a malformed request, naming the argument: depth not (H, W) or not in
-            metres (median above ``MAX_DEPTH``), a camera that is not a ``Camera`` or not of
+            metres (``camera.check_metres``), a camera that is not a ``Camera`` or not of
             the image's size, a mask of another shape or a label image, an unknown
             ``symmetry_class``, model points whose extent does not match the diameter
             (``refine.model_diameter``).

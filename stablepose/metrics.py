@@ -34,7 +34,7 @@ import numpy as np
 from scipy.optimize import linprog
 from scipy.spatial import ConvexHull, HalfspaceIntersection, QhullError, cKDTree
 
-from stablepose.camera import Camera, depth_to_points, project
+from stablepose.camera import Camera, check_metres, depth_to_points, project
 from stablepose.checks import integer, positive
 from stablepose.data.symmetry import symmetry_transforms
 from stablepose.geometry import (
@@ -253,6 +253,7 @@ def vsd_multi(T_est, T_gt, depth_test, camera: Camera, model=None, taus=(SISO_VS
     if d.shape != (camera.height, camera.width):
         raise ValueError(f"depth_test: expected shape ({camera.height}, {camera.width}) to "
                          f"match the camera, found {d.shape}")
+    check_metres(d, "depth_test")
     taus = np.asarray(taus, dtype=np.float64)
     if taus.ndim != 1 or len(taus) == 0 or not np.all(np.isfinite(taus) & (taus > 0)):
         raise ValueError(f"taus: expected a non-empty 1-D list of positive numbers, found {taus}")
@@ -327,6 +328,7 @@ class ErrorRecord:
 
     def __post_init__(self):
         positive(self.diameter, "ErrorRecord.diameter")
+        integer(self.image_width, "ErrorRecord.image_width", 1)
         if not 0.0 <= float(self.visib_fract) <= 1.0:
             raise ValueError(f"ErrorRecord.visib_fract: expected a value in [0, 1], found "
                              f"{self.visib_fract}")

@@ -74,6 +74,8 @@ def test_estimator_cache_builds_once():
     assert cache[3] == cache[3] == "estimator 3"
     assert cache[np.int64(5)] == "estimator 5"
     assert built == [3, 5] and len(cache) == 2
+    with pytest.raises(ValueError, match="obj_id"):
+        cache[1.9]
     with pytest.raises(ValueError, match="factory"):
         EstimatorCache(None)
 

@@ -324,6 +324,32 @@ def test_a_folder_made_from_other_inputs_is_refused(reproduced, tmp_path):
     assert not (tmp_path / "reproduce.json").exists()
 
 
+def test_bad_data_leaves_no_output_folder(tmp_path):
+    with pytest.raises(FileNotFoundError):
+        experiments.reproduce("tiny", tmp_path / "out", data=tmp_path / "missing",
+                              classical=[], progress=False)
+    assert not (tmp_path / "out").exists()
+
+
+def test_point_cloud_models_are_named(reproduced, tmp_path):
+    import shutil
+
+    import trimesh
+
+    from stablepose.data import bop
+
+    out, _, _ = reproduced
+    shutil.copytree(out / "data", tmp_path / "data")
+    dataset = BopDataset(tmp_path / "data", "test")
+    target = experiments.test_targets(dataset)[0]
+    cloud = trimesh.PointCloud(bop.sample_surface(dataset.model(target.obj_id), 300, 0) * 1000)
+    (tmp_path / "data" / "models" / f"obj_{target.obj_id:06d}.ply").write_bytes(
+        trimesh.exchange.ply.export_ply(cloud))
+    with pytest.raises(ValueError, match=f"object {target.obj_id}: its model .* point cloud"):
+        experiments.evaluate_run(out / "runs" / "stablepose", BopDataset(tmp_path / "data",
+                                 "test"), [target], "x", 0, progress=False)
+
+
 def test_targets_must_name_their_instance(reproduced):
     out, _, _ = reproduced
     dataset = BopDataset(out / "data", "test")

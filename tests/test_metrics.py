@@ -487,6 +487,8 @@ def test_bad_input_raises_value_error():
         (metrics.mspd, (T, pose(t=(0, 0, -1)), pts, CAM), "behind"),
         (metrics.vsd, (T, T, np.zeros((10, 10)), CAM, None), "depth_test"),
         (metrics.vsd, (T, T, np.zeros((24, 32)), CAM, None), "model"),
+        (metrics.vsd, (T, T, np.full((24, 32), 800.0), CAM, None), "expected metres"),
+        (lambda d: metrics.ErrorRecord(d, image_width=0), (0.1,), "image_width"),
         (metrics.vsd_multi, (T, T, np.zeros((24, 32)), CAM, None, [-0.01]), "taus"),
         (metrics.recall, ([], 0.1), "errors"),
         (metrics.recall, ([0.1, 0.2], [0.1, 0.2, 0.3]), "threshold"),

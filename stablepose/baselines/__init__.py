@@ -110,7 +110,7 @@ class EstimatorCache:
         self._built: dict[int, PoseEstimator] = {}
 
     def __getitem__(self, obj_id: int) -> PoseEstimator:
-        key = int(obj_id)
+        key = integer(obj_id, "obj_id")
         if key not in self._built:
             self._built[key] = self._factory(key)
         return self._built[key]
