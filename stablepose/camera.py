@@ -24,12 +24,14 @@ MAX_DEPTH = 50.0
 
 def check_metres(depth, name: str = "depth") -> None:
     """A ValueError naming ``name`` when the median of the valid (finite, positive) values of
-    ``depth`` exceeds :data:`MAX_DEPTH`: millimetres or raw sensor units passed as metres."""
-    d = np.asarray(depth, dtype=np.float64)
+    ``depth`` exceeds :data:`MAX_DEPTH`: millimetres or raw sensor units passed as metres.
+    Reads at most about 10 000 evenly spaced values (a whole frame's median took 6 ms)."""
+    d = np.asarray(depth, dtype=np.float64).ravel()
+    d = d[::max(1, d.size // 10_000)]
     valid = d[np.isfinite(d) & (d > 0)]
     if len(valid) and np.median(valid) > MAX_DEPTH:
-        raise ValueError(f"{name}: median {np.median(valid):.4g} over its valid pixels, more "
-                         f"than {MAX_DEPTH:g} m; expected metres (millimetres or raw sensor "
+        raise ValueError(f"{name}: its valid pixels' median is about {np.median(valid):.4g}, "
+                         f"more than {MAX_DEPTH:g} m; expected metres (millimetres or raw sensor "
                          f"units? BOP's depth_scale converts them)")
 
 
