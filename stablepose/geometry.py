@@ -28,6 +28,7 @@ __all__ = [
     "skew",
     "perpendicular_basis",
     "check_rigid",
+    "ROUNDED_ROTATION_TOLERANCE",
     "check_pose",
     "check_symmetries",
 ]
@@ -41,6 +42,11 @@ def _as_array(x, name: str, shape_tail: tuple[int, ...]) -> np.ndarray:
     if not np.all(np.isfinite(arr)):
         raise ValueError(f"{name}: contains NaN or infinite values")
     return arr
+
+
+#: Rotations stored rounded to a few digits (BOP files, other methods' results) are within
+#: this of orthonormal (max |R^T R - I|); a matrix further off is not a rotation at all.
+ROUNDED_ROTATION_TOLERANCE = 1e-3
 
 
 def check_rigid(T, name: str = "T", tol: float = 1e-6) -> np.ndarray:
@@ -121,10 +127,11 @@ def compose(*transforms) -> np.ndarray:
 def invert(T) -> np.ndarray:
     """Inverse of rigid transforms ``T (..., 4, 4)``, using ``R^T`` (exact for rotations).
 
-    A ValueError names ``T`` when its rotation block is not a rotation to 1e-3 (a scaled
-    transform has no such inverse); rotations rounded as in BOP files pass.
+    A ValueError names ``T`` when its rotation block is not a rotation to
+    :data:`ROUNDED_ROTATION_TOLERANCE` (a scaled transform has no such inverse); rotations
+    rounded as in BOP files pass.
     """
-    R, t = split_transform(check_rigid(T, "T", tol=1e-3))
+    R, t = split_transform(check_rigid(T, "T", tol=ROUNDED_ROTATION_TOLERANCE))
     Rt = np.swapaxes(R, -1, -2)
     return make_transform(Rt, -np.einsum("...ij,...j->...i", Rt, t))
 

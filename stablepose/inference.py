@@ -26,7 +26,7 @@ from pathlib import Path
 import numpy as np
 
 from stablepose import geometry
-from stablepose.camera import check_metres
+from stablepose.camera import Camera, check_metres
 from stablepose.checks import integer
 from stablepose.checks import weights as check_weights
 from stablepose.data.bop import SYMMETRY_CLASSES, symmetry_class
@@ -461,8 +461,6 @@ class StablePoseEstimator:
 def _checked_request(req: dict):
     """``(depth (H, W) float64, camera, mask (H, W) bool, object_info)`` of an estimate
     request, or a ValueError naming the argument that is malformed."""
-    from stablepose.camera import Camera
-
     depth = np.asarray(req["depth"], dtype=np.float64)
     if depth.ndim != 2:
         raise ValueError(f"depth: expected an (H, W) depth image in metres, found shape "

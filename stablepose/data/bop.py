@@ -48,7 +48,12 @@ from scipy.spatial import ConvexHull
 from scipy.spatial.distance import pdist
 
 from stablepose.camera import Camera
-from stablepose.geometry import check_rigid, make_transform, split_transform
+from stablepose.geometry import (
+    ROUNDED_ROTATION_TOLERANCE,
+    check_rigid,
+    make_transform,
+    split_transform,
+)
 
 __all__ = [
     "Frame",
@@ -210,16 +215,11 @@ def _numbers(value, length: int, what: str) -> np.ndarray:
     return arr
 
 
-#: BOP files store rotations rounded to a few digits; a rotation block further than this from
-#: orthonormal (max |R^T R - I|) is a malformed file, e.g. a scaled or mis-ordered matrix.
-ROTATION_TOLERANCE = 1e-3
-
-
 def _pose(R: np.ndarray, t: np.ndarray, where: str, key: str) -> np.ndarray:
     """The 4x4 pose of a file's rotation (9,) and translation (3,) (metres), checked rigid."""
     T = make_transform(R.reshape(3, 3), t)
     try:
-        return check_rigid(T, key, tol=ROTATION_TOLERANCE)
+        return check_rigid(T, key, tol=ROUNDED_ROTATION_TOLERANCE)
     except ValueError as err:
         raise ValueError(f"{where}: {err}") from None
 
@@ -823,7 +823,7 @@ def write_results(path, results: Iterable[PoseResult]) -> None:
     writer.writerow(_CSV_HEADER)
     for i, r in enumerate(results):
         R, t = split_transform(check_rigid(r.T_m2c, f"results[{i}].T_m2c",
-                                           tol=ROTATION_TOLERANCE))
+                                           tol=ROUNDED_ROTATION_TOLERANCE))
         if not np.isfinite(r.score):
             raise ValueError(f"results[{i}].score: expected a finite number, found {r.score}")
         writer.writerow([int(r.scene_id), int(r.im_id), int(r.obj_id), repr(float(r.score)),
