@@ -29,6 +29,8 @@ __all__ = [
     "perpendicular_basis",
     "check_rigid",
     "ROUNDED_ROTATION_TOLERANCE",
+    "nearest_rigid",
+    "STORED_ROTATION_TOLERANCE",
     "check_pose",
     "check_symmetries",
 ]
@@ -53,12 +55,13 @@ def check_rigid(T, name: str = "T", tol: float = 1e-6) -> np.ndarray:
     """Validate rigid transforms ``(..., 4, 4)`` and return them as float64.
 
     Raises a ValueError naming ``name`` unless every transform is finite, has last row
-    ``(0, 0, 0, 1)`` and an orthonormal rotation block with determinant +1 (within ``tol``).
+    ``(0, 0, 0, 1)`` (to 1e-6: files and products keep it exact) and an orthonormal rotation
+    block with determinant +1 (within ``tol``).
     """
     arr = _as_array(T, name, (4, 4))
     if arr.size == 0:
         raise ValueError(f"{name}: expected at least one 4x4 transform, found shape {arr.shape}")
-    if np.abs(arr[..., 3, :] - [0.0, 0.0, 0.0, 1.0]).max() > tol:
+    if np.abs(arr[..., 3, :] - [0.0, 0.0, 0.0, 1.0]).max() > min(tol, 1e-6):
         raise ValueError(f"{name}: expected last row (0, 0, 0, 1), found {arr[..., 3, :]!r}")
     R = arr[..., :3, :3]
     err = np.abs(np.swapaxes(R, -1, -2) @ R - np.eye(3)).max()
@@ -66,6 +69,27 @@ def check_rigid(T, name: str = "T", tol: float = 1e-6) -> np.ndarray:
     if err > tol or det < 0:
         raise ValueError(f"{name}: rotation part is not a rotation (|R^T R - I| = {err:.2e}, "
                          f"det = {det:.4f})")
+    return arr
+
+
+#: Rotations read from files are projected onto the nearest rotation when within this of
+#: orthonormal (max |R^T R - I|): real ground truth is stored rounded (about a quarter of
+#: LineMOD-Occluded's ``scene_gt`` rotations are 1e-3 to 1e-2 off). A matrix further off, or
+#: one that mirrors (det < 0), is no rotation and is refused.
+STORED_ROTATION_TOLERANCE = 0.05
+
+
+def nearest_rigid(T, name: str = "T", tol: float = STORED_ROTATION_TOLERANCE) -> np.ndarray:
+    """Rigid transforms ``(..., 4, 4)`` whose rotation blocks are replaced by the nearest
+    rotation (Frobenius norm: ``U V^T`` of the SVD ``R = U S V^T``, determinant +1).
+
+    For rotations stored rounded. A ValueError names ``name`` unless each block is within
+    ``tol`` of a rotation as :func:`check_rigid` measures it. Returns float64; the translation
+    is kept as given.
+    """
+    arr = check_rigid(T, name, tol).copy()
+    U, _, Vt = np.linalg.svd(arr[..., :3, :3])
+    arr[..., :3, :3] = U @ Vt  # det +1: within tol of a rotation with det > 0, no flip needed
     return arr
 
 

@@ -264,13 +264,17 @@ def test_results_round_trip(tmp_path):
     path.write_text("scene_id,im_id,obj_id,score,R,t,time\n1,2,3,0.5,2 0 0 0 2 0 0 0 2,1 2 3,1\n")
     with pytest.raises(ValueError, match="line 2: R: rotation part is not a rotation"):
         bop.read_results(path)
-    # Rotations rounded to three digits (as other methods' files may hold) read and write.
-    rounded = np.round(rows[0].T_m2c[:3, :3], 3)
+    # Rotations rounded to two digits (as other methods' files may hold) read as the nearest
+    # rotation, and write and read back unchanged.
+    rounded = np.round(rows[0].T_m2c[:3, :3], 2)
     path.write_text("scene_id,im_id,obj_id,score,R,t,time\n1,2,3,0.5,"
                     + " ".join(str(v) for v in rounded.ravel()) + ",1 2 3,1\n")
+    R = bop.read_results(path)[0].T_m2c[:3, :3]
+    assert_close(R.T @ R, np.eye(3), atol=1e-12, what="projected R^T R")
+    assert_close(R, rounded, atol=1e-2, what="projected R")
     bop.write_results(tmp_path / "again.csv", bop.read_results(path))
-    assert_close(bop.read_results(tmp_path / "again.csv")[0].T_m2c[:3, :3], rounded, atol=1e-12,
-                 what="rounded R")
+    assert_close(bop.read_results(tmp_path / "again.csv")[0].T_m2c[:3, :3], R, atol=1e-12,
+                 what="R read again")
     path.write_text("scene_id,im_id,obj_id,score,R,t,time\n1,2,3,nan,1 0 0 0 1 0 0 0 1,1 2 3,1\n")
     with pytest.raises(ValueError, match="line 2: key 'score'"):
         bop.read_results(path)
@@ -278,6 +282,67 @@ def test_results_round_trip(tmp_path):
     with pytest.raises(ValueError, match=r"results\[0\].T_m2c"):
         bop.write_results(tmp_path / "bad.csv", [scaled])
     assert not (tmp_path / "bad.csv").exists()
+
+
+# -- rotations stored rounded ------------------------------------------------------------
+
+def _rounded_rotation(rng, deviation: float) -> np.ndarray:
+    """A rotation (3, 3) disturbed so that max |R^T R - I| is about ``deviation``."""
+    R = geometry.random_rotation(rng)
+    noise = rng.normal(size=(3, 3))
+    first_order = np.abs(R.T @ noise + noise.T @ R).max()  # (R + s N)^T (R + s N) - I, s small
+    return R + noise * deviation / first_order
+
+
+def test_rounded_ground_truth_is_projected(dataset_root):
+    """Rotations 1e-3 to 1e-2 off orthonormal (LineMOD-Occluded's real scene_gt holds such)
+    read as the nearest rotation; a scaled or mirrored one is refused naming file, image, gt."""
+    rng = np.random.default_rng(5)
+    stored = {}
+
+    def round_them(data):
+        for key, deviation in (("7", 1.2e-3), ("2", 4e-3)):
+            for i, entry in enumerate(data[key]):
+                R = _rounded_rotation(rng, deviation * (1 + i))
+                entry["cam_R_m2c"] = R.ravel().tolist()
+                stored[key, i] = R
+
+    path = dataset_root / _SCENE / "scene_gt.json"
+    _edit_json(path, round_them)
+    assert 1e-3 <= min(np.abs(R.T @ R - np.eye(3)).max() for R in stored.values())
+    assert max(np.abs(R.T @ R - np.eye(3)).max() for R in stored.values()) <= 1e-2
+    ds = bop.BopDataset(dataset_root)
+    for (key, i), R_file in stored.items():
+        R = ds.frame(3, int(key)).instances[i].T_m2c[:3, :3]
+        assert_close(R.T @ R, np.eye(3), atol=1e-12, what="R^T R")
+        assert np.linalg.det(R) > 0
+        U, _, Vt = np.linalg.svd(R_file)
+        assert_close(R, U @ Vt, atol=1e-12, what="nearest rotation")
+        assert np.abs(R - R_file).max() < 2e-2
+
+    for bad, message in ((np.diag([1.2, 1.0, 1.0]), r"\|R\^T R - I\| = 4\.40e-01"),
+                         (np.diag([1.0, 1.0, -1.0]), r"det = -1\.0000")):
+        _edit_json(path, lambda d, b=bad: d["2"][1].update(cam_R_m2c=b.ravel().tolist()))
+        with pytest.raises(ValueError, match="scene_gt.json image 2 gt 1: cam_R_m2c: rotation "
+                                             "part is not a rotation .*" + message):
+            bop.BopDataset(dataset_root).frame(3, 2)
+
+
+def test_rounded_symmetries_are_projected(dataset_root):
+    """models_info symmetries printed with few digits (as T-LESS's are) read as rotations."""
+    half_turn = np.round(geometry.rotation_about_axis([1.0, 2.0, 2.0], np.pi), 3)
+    path = dataset_root / "models" / "models_info.json"
+    _edit_json(path, lambda d: d["1"].update(symmetries_discrete=[
+        geometry.make_transform(half_turn, [0.0, 0.0, 1.0]).ravel().tolist()]))
+    S = bop.BopDataset(dataset_root).models_info[1]["symmetries_discrete"][0]
+    assert_close(S[:3, :3].T @ S[:3, :3], np.eye(3), atol=1e-12, what="S^T S")
+    assert_close(S[:3, :3], half_turn, atol=1e-3, what="S")
+    assert_close(S[:3, 3], [0.0, 0.0, 0.001], atol=1e-15, what="offset (m)")
+    geometry.check_symmetries(np.concatenate([np.eye(4)[None], S[None]]))
+    _edit_json(path, lambda d: d["1"]["symmetries_discrete"][0].__setitem__(0, 3.0))
+    with pytest.raises(ValueError, match="models_info.json object 1: symmetries_discrete entry 0: "
+                                         "rotation part is not a rotation"):
+        bop.BopDataset(dataset_root).models_info  # noqa: B018 (the property reads the file)
 
 
 # -- real frames -----------------------------------------------------------------------

@@ -50,6 +50,7 @@ from scipy.spatial.distance import pdist
 from stablepose.camera import Camera
 from stablepose.geometry import (
     ROUNDED_ROTATION_TOLERANCE,
+    nearest_rigid,
     check_rigid,
     make_transform,
     split_transform,
@@ -75,9 +76,13 @@ __all__ = [
     "read_results",
     "atomic_write_bytes",
     "GET_DATA_HINT",
+    "YCBV_REAL_FRAMES",
 ]
 
 MM = 1000.0  # millimetres per metre, for the file boundary
+
+#: Two real YCB-Video frames in BOP format, shipped with the kit (see the README there).
+YCBV_REAL_FRAMES = Path(__file__).resolve().parent / "real" / "ycbv_real_2frames"
 GET_DATA_HINT = ("Get real data with `python data_scripts/download_bop.py --dataset tless "
                  "--out DIR` or make a synthetic dataset with "
                  "`stablepose generate --out DIR --preset tiny`.")
@@ -216,10 +221,17 @@ def _numbers(value, length: int, what: str) -> np.ndarray:
 
 
 def _pose(R: np.ndarray, t: np.ndarray, where: str, key: str) -> np.ndarray:
-    """The 4x4 pose of a file's rotation (9,) and translation (3,) (metres), checked rigid."""
-    T = make_transform(R.reshape(3, 3), t)
+    """The 4x4 pose of a file's rotation (9,) and translation (3,), rotation projected as
+    :func:`_rigid` does."""
+    return _rigid(make_transform(R.reshape(3, 3), t), where, key)
+
+
+def _rigid(T: np.ndarray, where: str, key: str) -> np.ndarray:
+    """A transform (4, 4) read from a file, its rotation projected onto the nearest rotation
+    (files store rotations rounded: :func:`stablepose.geometry.nearest_rigid`); a ValueError
+    names ``where`` and ``key`` when the matrix is no rotation at all."""
     try:
-        return check_rigid(T, key, tol=ROUNDED_ROTATION_TOLERANCE)
+        return nearest_rigid(T, key)
     except ValueError as err:
         raise ValueError(f"{where}: {err}") from None
 
@@ -287,7 +299,7 @@ def read_models_info(path) -> dict[int, dict]:
         for i, flat in enumerate(entry.get("symmetries_discrete", [])):
             S = _numbers(flat, 16, f"{where}: key 'symmetries_discrete' entry {i}").reshape(4, 4)
             S[:3, 3] /= MM
-            discrete.append(S)
+            discrete.append(_rigid(S, where, f"symmetries_discrete entry {i}"))
         continuous = []
         for i, sym in enumerate(entry.get("symmetries_continuous", [])):
             w = f"{where} symmetries_continuous[{i}]"
