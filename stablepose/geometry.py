@@ -46,8 +46,9 @@ def _as_array(x, name: str, shape_tail: tuple[int, ...]) -> np.ndarray:
     return arr
 
 
-#: Rotations stored rounded to a few digits (BOP files, other methods' results) are within
-#: this of orthonormal (max |R^T R - I|); a matrix further off is not a rotation at all.
+#: Rotations handed over in memory (a pose to invert, a result to write) may be rounded to
+#: three digits and are accepted within this of orthonormal (max |R^T R - I|). Rotations read
+#: from files are projected instead (:func:`nearest_rigid`, :data:`STORED_ROTATION_TOLERANCE`).
 ROUNDED_ROTATION_TOLERANCE = 1e-3
 
 

@@ -7,8 +7,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from stablepose.data import bop
+
 REPO_ROOT = Path(__file__).resolve().parents[1]
-YCBV_REAL = REPO_ROOT.parent / "shared" / "data" / "ycbv_real_2frames"
 
 
 def assert_close(actual, expected, rtol: float = 1e-9, atol: float = 0.0, what: str = "value"):
@@ -27,10 +28,8 @@ def assert_close(actual, expected, rtol: float = 1e-9, atol: float = 0.0, what: 
 
 @pytest.fixture
 def ycbv_root() -> Path:
-    """The two real YCB-Video frames in BOP format; skips where the shared folder is absent."""
-    if not (YCBV_REAL / "test").is_dir():
-        pytest.skip(f"real YCB-Video frames not found at {YCBV_REAL} (shared data absent)")
-    return YCBV_REAL
+    """The two real YCB-Video frames in BOP format the kit ships."""
+    return bop.YCBV_REAL_FRAMES
 
 
 @pytest.fixture(scope="module")

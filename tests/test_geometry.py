@@ -144,3 +144,23 @@ def test_check_rigid_names_what_is_wrong():
                          (mirrored, "det = -1"), (np.full((4, 4), np.nan), "NaN")]:
         with pytest.raises(ValueError, match=message):
             g.check_rigid(bad, "pose")
+
+
+def test_nearest_rigid_projects_rounded_rotations():
+    rng = np.random.default_rng(2)
+    T = g.make_transform(g.random_rotation(rng, 3), rng.normal(size=(3, 3)))
+    rounded = T.copy()
+    rounded[:, :3, :3] = np.round(T[:, :3, :3], 2)  # up to about 1e-2 off orthonormal
+    near = g.nearest_rigid(rounded)
+    R = near[:, :3, :3]
+    assert_close(np.swapaxes(R, 1, 2) @ R, np.broadcast_to(np.eye(3), (3, 3, 3)), atol=1e-12,
+                 what="R^T R")
+    assert np.all(np.linalg.det(R) > 0)
+    assert np.abs(R - T[:, :3, :3]).max() < 1e-2
+    assert_close(near[:, :3, 3], T[:, :3, 3], what="translation")
+    assert_close(g.nearest_rigid(T), T, atol=1e-12, what="an exact rotation")
+    for scale, message in ((1.1, "not a rotation"), (-1.0, "det = -1")):
+        bad = T[0].copy()
+        bad[:3, 2] *= scale
+        with pytest.raises(ValueError, match=message):
+            g.nearest_rigid(bad, "pose")
