@@ -180,14 +180,33 @@ def _canonical_sign(v: np.ndarray) -> float:
     return 1.0 if v[np.argmax(np.abs(v))] >= 0 else -1.0
 
 
+def _axis_aligned_basis(span: np.ndarray) -> np.ndarray:
+    """An orthonormal basis (3, k) of the column space of ``span`` (3, k) that reads well.
+
+    Built from the coordinate axes projected onto the subspace, the axis the subspace holds
+    most of first (ties in x, y, z order), so it depends only on the subspace and not on the
+    basis given: eigen-solvers return any basis of a repeated eigenvalue's subspace, and a
+    different one on another CPU or BLAS kernel.
+    """
+    q = np.linalg.qr(span)[0]
+    projected = q @ q.T  # column i: axis i projected onto the subspace
+    basis = np.zeros((3, 0))
+    for _ in range(q.shape[1]):
+        residual = projected - basis @ (basis.T @ projected)
+        i = int(np.argmax(np.round(np.linalg.norm(residual, axis=0), 6)))
+        basis = np.column_stack([basis, residual[:, i] / np.linalg.norm(residual[:, i])])
+    return basis
+
+
 def _describe_motions(vectors: np.ndarray, values: np.ndarray, centroid: np.ndarray,
                       scale: float, tol: float = 1e-6) -> list[SlippableMotion]:
     """Turn a basis of the slippable subspace into readable motions.
 
-    Any basis of the subspace spanned by ``vectors`` (6, k) is equally valid, so it is
-    re-chosen to read well: pure translations (no rotational part) first, then rotations
-    with axes as aligned to x, y, z as the subspace allows, each axis moved as close to the
-    centroid as the pure translations permit.
+    Any basis of the subspace spanned by ``vectors`` (6, k, orthonormal columns) is equally
+    valid, so it is re-chosen to read well and to be the same whichever basis came in: pure
+    translations (no rotational part) first, along directions as aligned to x, y, z as the
+    subspace allows, then rotations with axes chosen the same way, each axis moved as close to
+    the centroid as the pure translations permit.
     """
     k = vectors.shape[1]
     if k == 0:
@@ -198,20 +217,19 @@ def _describe_motions(vectors: np.ndarray, values: np.ndarray, centroid: np.ndar
     n_rot = int(np.sum(sing > tol))
     M_trans = Wt[n_rot:].T
     M_rot = Wt[:n_rot].T
-    rot_parts = vectors[:3] @ M_rot                          # (3, n_rot)
-    if n_rot == 3:
-        M_rot = M_rot @ np.linalg.inv(rot_parts)            # rotation parts = x, y, z axes
-    elif n_rot:
-        M_rot = M_rot / np.linalg.norm(rot_parts, axis=0)   # unit rotation parts
-    q_t = np.linalg.qr(vectors[3:] @ M_trans)[0] if M_trans.size else np.zeros((3, 0))
+    if n_rot:
+        rot_parts = vectors[:3] @ M_rot                      # (3, n_rot)
+        axes = _axis_aligned_basis(rot_parts)
+        M_rot = M_rot @ np.linalg.lstsq(rot_parts, axes, rcond=None)[0]  # rotation parts = axes
+    q_t = _axis_aligned_basis(vectors[3:] @ M_trans) if M_trans.size else np.zeros((3, 0))
 
     def quotient(m: np.ndarray) -> float:  # Rayleigh quotient x^T C x / x^T x in the subspace
         return float(m @ (values * m) / (m @ m))
 
     motions = []
-    for m in M_trans.T:
-        d = vectors[3:] @ m
-        d = d / np.linalg.norm(d) * _canonical_sign(d)
+    for d in q_t.T:
+        d = d * _canonical_sign(d)
+        m = vectors[3:].T @ d  # the coefficients of the 6-vector (0, d) in the subspace
         motions.append(SlippableMotion("translation", d, None, 0.0, quotient(m),
                                        f"translation along {_fmt(d)}"))
     for m in M_rot.T:

@@ -34,6 +34,20 @@ def test_slippable_motions_are_described_in_words(rng):
     assert_close(np.abs(rot.direction), [0, 0, 1], atol=1e-9, what="plane rotation axis")
 
 
+@pytest.mark.parametrize("name", ["plane", "cylinder", "sphere", "two planes"])
+def test_slippable_motions_do_not_depend_on_the_eigenbasis(name, rng):
+    """A repeated eigenvalue's eigenvectors may be any basis of its subspace (another BLAS
+    kernel returns another one): the motions described must be the same for every basis."""
+    report = stability.analyze(*primitives.CANONICAL_SHAPES[name](1500, rng))
+    small = report.eigenvalues * stability.CONDITION_LIMIT < report.eigenvalues[-1]
+    vectors, values = report.eigenvectors[:, small], report.eigenvalues[small]
+    mix = np.linalg.qr(rng.normal(size=(len(values), len(values))))[0]
+    again = stability._describe_motions(vectors @ mix, values, report.centroid, report.scale)
+    assert [m.description for m in again] == [m.description for m in report.slippable]
+    for a, b in zip(again, report.slippable, strict=True):
+        assert_close(a.direction, b.direction, atol=1e-9, what=f"{name} {a.kind} direction")
+
+
 def test_slippable_motion_really_does_not_change_distances(rng):
     pts, nrm = primitives.sample_cylinder(800, rng)
     offset = np.array([0.3, -0.1, 0.7])
