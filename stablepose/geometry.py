@@ -74,9 +74,10 @@ def check_rigid(T, name: str = "T", tol: float = 1e-6) -> np.ndarray:
 
 
 #: Rotations read from files are projected onto the nearest rotation when within this of
-#: orthonormal (max |R^T R - I|): real ground truth is stored rounded (about a quarter of
-#: LineMOD-Occluded's ``scene_gt`` rotations are 1e-3 to 1e-2 off). A matrix further off, or
-#: one that mirrors (det < 0), is no rotation and is refused.
+#: orthonormal (max |R^T R - I|): real ground truth is stored rounded (a check of
+#: LineMOD-Occluded's real ``scene_gt``, reported in the kit's issue 16, found about a quarter
+#: of its rotations 1e-3 to 1e-2 off). A matrix further off, or one that mirrors (det < 0), is
+#: no rotation and is refused.
 STORED_ROTATION_TOLERANCE = 0.05
 
 

@@ -50,9 +50,9 @@ from scipy.spatial.distance import pdist
 from stablepose.camera import Camera
 from stablepose.geometry import (
     ROUNDED_ROTATION_TOLERANCE,
-    nearest_rigid,
     check_rigid,
     make_transform,
+    nearest_rigid,
     split_transform,
 )
 
