@@ -50,19 +50,17 @@ from stablepose.data.samples import crop_object
 from stablepose.data.symmetry import symmetry_transforms
 from stablepose.experiments import (
     PROFILE_PRESETS,
-    Variant,
-    _by_frame,
-    _target_instance,
-    _train_variant,
+    by_frame,
+    target_instance,
     test_targets,
+    train_variant,
 )
 from stablepose.geometry import check_pose
 from stablepose.metrics import box_iou, category_summary, rot_trans_errors
 
 __all__ = ["METHODS", "PAPER_TABLE4", "SIZE_QUANTILE", "category_info", "observed_size",
            "category_errors", "evaluate_category", "category_table", "per_category_table",
-           "format_category_table",
-           "run_category"]
+           "format_category_table", "category_markdown", "run_category"]
 
 METHODS = {"stablepose": "StablePose", "pointnet2": "PointNet++ (direct regression)"}
 """The trained methods (``TrainConfig.method``) and their table labels."""
@@ -178,11 +176,11 @@ def evaluate_category(run_dir, dataset: BopDataset, objects: dict[int, dict], me
     estimator = StablePoseEstimator(run_dir)
     infos = category_info(dataset.models_info, objects)
     rows = []
-    for (scene_id, im_id), group in tqdm(_by_frame(test_targets(dataset)).items(),
+    for (scene_id, im_id), group in tqdm(by_frame(test_targets(dataset)).items(),
                                          desc=f"evaluate {method}", unit="frame",
                                          disable=not progress, leave=False):
         frame = dataset.frame(scene_id, im_id)
-        instances = [_target_instance(frame, t) for t in group]
+        instances = [target_instance(frame, t) for t in group]
         requests = [dict(depth=frame.depth, camera=frame.camera, mask=inst.mask_visib,
                          object_info=infos[objects[t.obj_id]["category"]])
                     for t, inst in zip(group, instances, strict=True)]
@@ -306,14 +304,31 @@ def run_category(profile: str = "tiny", out_dir="category", seed: int = 0,
     for method in METHODS:
         config = default_config(profile, seed=seed, epochs=epochs, method=method)
         run = out / "runs" / method
-        _train_variant(Variant(method, METHODS[method]), run, data, config, progress)
+        train_variant(run, data, config, progress)
         rows += evaluate_category(run, dataset, objects, method, progress=progress)
     table = category_table(rows)
     atomic_write_bytes(out / "category.csv", _csv_bytes(rows, CSV_FIELDS))
     atomic_write_bytes(out / "category_table.csv", _csv_bytes(table, TABLE_FIELDS))
     atomic_write_bytes(out / "category_per_category.csv",
                        _csv_bytes(per_category_table(rows), PER_CATEGORY_FIELDS))
-    atomic_write_bytes(out / "category.md", (
-        f"# Category-level pose on unseen instances (profile {profile}, seed {seed})\n\n"
-        + format_category_table(table)).encode())
+    atomic_write_bytes(out / "category.md", category_markdown(table, profile, seed).encode())
     return table
+
+
+def category_markdown(table: Sequence[dict], profile: str, seed: int, level: int = 1,
+                      folder: str = "") -> str:
+    """``category.md``, and the section of ``stablepose reproduce --category``'s report: a
+    heading of ``level`` (1: ``#``), what was measured, then :func:`format_category_table`;
+    ``folder`` prefixes the CSV names it points to (e.g. ``"category/"``)."""
+    heading = "#" * level
+    return (f"{heading} Category-level pose on unseen instances (profile {profile}, seed "
+            f"{seed})\n\n"
+            "The paper's Table 4 experiment on the kit's procedural part categories: both "
+            "methods trained on the training instances of each category, evaluated on "
+            "instances never seen in training, with the ground-truth visible masks and no "
+            "ICP. Symmetry aware as NOCS: rotation about a continuous axis is ignored and "
+            "discrete symmetries are minimised over; the box size of IoU25 is the observed "
+            f"points' extent in the predicted frame (2 x their {SIZE_QUANTILE:.0%} quantile "
+            f"per axis) for both methods. ± one standard error. Per category: "
+            f"`{folder}category_per_category.csv`; per target: `{folder}category.csv`.\n\n"
+            + format_category_table(table))

@@ -167,7 +167,8 @@ def _run_reproduce(args: argparse.Namespace) -> int:
                        classical=(None if args.classical is None else [] if args.classical == "none"
                                   else args.classical.split(",")),
                        epochs=args.epochs, max_samples=args.max_samples,
-                       max_classical_targets=args.max_classical_targets)
+                       max_classical_targets=args.max_classical_targets,
+                       category=args.category)
     print(f"report: {result['report']} ({result['seconds']:.0f} s)")
     print(format_table(result["main"]))
     print()
@@ -175,6 +176,11 @@ def _run_reproduce(args: argparse.Namespace) -> int:
     if result["options"]:
         print()
         print(format_table(result["options"], seconds=False))
+    if result["category"] is not None:
+        from stablepose.category import format_category_table
+
+        print()
+        print(format_category_table(result["category"]), end="")
     return 0
 
 
@@ -207,6 +213,9 @@ def _add_reproduce(sub) -> None:
                    help="train every variant on at most this many samples (a seeded subset)")
     p.add_argument("--max-classical-targets", type=int, default=None,
                    help="cap on the classical peers' test targets")
+    p.add_argument("--category", action="store_true",
+                   help="also the category-level experiment on unseen instances (the paper's "
+                        "Table 4; as 'stablepose category', in OUT/category), in the report")
     p.add_argument("--quiet", action="store_true", help="no progress bars")
     p.set_defaults(func=_run_reproduce)
 

@@ -110,6 +110,7 @@ from stablepose.metrics import (
 
 __all__ = ["Variant", "VARIANTS", "CLASSICAL", "PROFILE_PRESETS", "CLASSICAL_MAX_TARGETS",
            "DOF_NAMES", "PATCH_CONSTRAINED", "PATCH_CURVES", "Target", "test_targets", "siso_keys",
+           "by_frame", "target_instance", "train_variant",
            "variant_config", "per_dof_errors", "patch_dof_errors", "evaluate_run",
            "evaluate_classical", "summarize", "recall_curves", "per_dof_table",
            "per_dof_patch_table", "reproduce"]
@@ -400,7 +401,7 @@ index among those the network saw, its kind ("plane" / "cylinder") and
 :func:`patch_dof_errors` in mm and degrees (patch frame: x, y, z are the patch's axes)."""
 
 
-def _target_instance(frame, target: Target):
+def target_instance(frame, target: Target):
     """The frame's ground-truth instance a target names, checked to be the target's object."""
     if not 0 <= target.gt_index < len(frame.instances):
         raise ValueError(f"target {target}: gt_index out of range; image {frame.im_id} of scene "
@@ -450,7 +451,7 @@ class _Evaluator:
     def row(self, method: str, target: Target, frame, T_est, status: str, route: str,
             seconds: float, refined_from: str = "") -> dict:
         obj = self.object(target.obj_id)
-        inst = _target_instance(frame, target)
+        inst = target_instance(frame, target)
         diameter = float(obj["info"]["diameter"])
         record = pose_errors(T_est, inst.T_m2c, obj["points"], diameter, camera=frame.camera,
                              symmetries=obj["symmetries"], depth_test=frame.depth,
@@ -474,7 +475,7 @@ class _Evaluator:
         object or an estimate without patch poses."""
         if self.object(target.obj_id)["info"].get("symmetry_class", "none") != "none":
             return []
-        T_gt = _target_instance(frame, target).T_m2c
+        T_gt = target_instance(frame, target).T_m2c
         return [dict(method=method, scene_id=target.scene_id, im_id=target.im_id,
                      gt_index=target.gt_index, obj_id=target.obj_id, patch=i, kind=str(kind),
                      **dict(zip(DOF_FIELDS, (float(x) for x in _mm_deg(
@@ -484,7 +485,9 @@ class _Evaluator:
                     estimate.patch_dirs, strict=True))]
 
 
-def _by_frame(targets: Sequence[Target]) -> dict[tuple[int, int], list[Target]]:
+def by_frame(targets: Sequence[Target]) -> dict[tuple[int, int], list[Target]]:
+    """The targets grouped by image, ``(scene_id, im_id) -> targets``, in first-seen order:
+    every target of a frame is estimated from one load of it (and in one network batch)."""
     frames: dict[tuple[int, int], list[Target]] = {}
     for t in targets:
         frames.setdefault((t.scene_id, t.im_id), []).append(t)
@@ -531,11 +534,11 @@ def evaluate_run(run_dir, dataset: BopDataset, targets: Sequence[Target] | None 
     method = Path(run_dir).name if method is None else method
     evaluator = _Evaluator(dataset, seed)
     rows = []
-    for (scene_id, im_id), group in tqdm(_by_frame(targets).items(), desc=f"evaluate {method}",
+    for (scene_id, im_id), group in tqdm(by_frame(targets).items(), desc=f"evaluate {method}",
                                          unit="frame", disable=not progress, leave=False):
         frame = dataset.frame(scene_id, im_id)
         requests = [dict(depth=frame.depth, camera=frame.camera,
-                         mask=_target_instance(frame, t).mask_visib,
+                         mask=target_instance(frame, t).mask_visib,
                          object_info=evaluator.object(t.obj_id)["info"]) for t in group]
         if icp:
             for req, t in zip(requests, group, strict=True):
@@ -586,10 +589,10 @@ def evaluate_classical(dataset: BopDataset, method: str, targets: Sequence[Targe
     rows = []
     with tqdm(total=len(targets), desc=f"evaluate {method}", unit="object",
               disable=not progress, leave=False) as bar:
-        for (scene_id, im_id), group in _by_frame(targets).items():
+        for (scene_id, im_id), group in by_frame(targets).items():
             frame = dataset.frame(scene_id, im_id)
             for t in group:
-                mask = _target_instance(frame, t).mask_visib
+                mask = target_instance(frame, t).mask_visib
                 estimator = cache[t.obj_id]     # trained here on first use, not timed
                 start = time.perf_counter()
                 points, normals, valid, _ = crop_object(frame.depth, frame.camera, mask)
@@ -787,8 +790,10 @@ def _check_made_from(out: Path, made_from: dict) -> None:
     atomic_write_bytes(record, (json.dumps(made_from, indent=2, sort_keys=True) + "\n").encode())
 
 
-def _train_variant(variant: Variant, run: Path, data: Path, config, progress: bool) -> bool:
-    """Train (or finish training) one variant; True if anything was trained."""
+def train_variant(run: Path, data: Path, config, progress: bool) -> bool:
+    """Train (or finish training) one run of ``config`` in ``run``; True if anything was
+    trained. A run that has trained all of ``config.epochs`` is left as it is, an unfinished
+    one is resumed from its ``last.pt``."""
     from stablepose.train import train
 
     if _run_complete(run, config.epochs):
@@ -822,7 +827,7 @@ def reproduce(profile: str = "tiny", out_dir="reproduce", data=None, seed: int =
               progress: bool = True, variants: Sequence[str] | None = None,
               classical: Sequence[str] | None = None, epochs: int | None = None,
               max_classical_targets: int | None = None, command: str | None = None,
-              max_samples: int | None = None) -> dict:
+              max_samples: int | None = None, category: bool = False) -> dict:
     """Run the paper's experiments end to end and write the report (see the module docstring).
 
     Args:
@@ -844,11 +849,16 @@ def reproduce(profile: str = "tiny", out_dir="reproduce", data=None, seed: int =
             :data:`CLASSICAL_MAX_TARGETS` of the profile).
         command: the command line recorded in the report (default: the equivalent
             ``stablepose reproduce`` command, with any extra arguments of this call).
+        category: also run the category-level experiment (the paper's Table 4,
+            :func:`stablepose.category.run_category`) in ``out_dir/category`` on the
+            profile's procedural categories (whatever ``data`` is), with this call's seed and
+            epochs; its table becomes a section of the report.
 
     Returns:
         dict: ``report`` (path), ``main`` and ``ablation`` (table rows as written to the
         CSVs), ``summaries`` (per method, :func:`summarize`), ``trained`` (variants trained
-        in this call), ``seconds`` (wall time of this call), ``out_dir``.
+        in this call), ``seconds`` (wall time of this call), ``out_dir``, ``category``
+        (the category table's rows, or None).
     """
     if profile not in PROFILE_PRESETS:
         raise ValueError(f"profile: expected one of {sorted(PROFILE_PRESETS)}, found "
@@ -907,14 +917,14 @@ def reproduce(profile: str = "tiny", out_dir="reproduce", data=None, seed: int =
     call = datetime.now(timezone.utc).isoformat(timespec="microseconds")
     trained, measured, timings = [], {}, {}
     for name in names:
-        variant, run, config = known[name], out / "runs" / name, configs[name]
+        run, config = out / "runs" / name, configs[name]
         twin = next((n for n in rows if configs.get(n) == config), None)
         if twin is not None:  # the same training as an earlier variant: its rows, renamed
             rows[name] = [{**r, "method": name} for r in rows[twin]]
             measured[name] = measured[twin]
             continue
         tic = time.perf_counter()
-        if _train_variant(variant, run, data, config, progress):
+        if train_variant(run, data, config, progress):
             trained.append(name)
         timings[f"train {name}"] = time.perf_counter() - tic
         tic = time.perf_counter()
@@ -962,6 +972,14 @@ def reproduce(profile: str = "tiny", out_dir="reproduce", data=None, seed: int =
         measured[name] = _measuring_call(cache)
         timings[f"evaluate {name}"] = time.perf_counter() - tic
 
+    category_rows = None
+    if category:
+        from stablepose.category import run_category
+
+        tic = time.perf_counter()
+        category_rows = run_category(profile, out / "category", seed=seed, epochs=epochs,
+                                     progress=progress)
+        timings["category-level experiment"] = time.perf_counter() - tic
     summaries = {name: summarize(_rows_of(r, siso)) for name, r in rows.items()}
     vivo = {name: summarize(r) for name, r in rows.items() if len(r) == len(targets)}
     # StablePose's best row on the classical peers' targets only, to compare like with like.
@@ -979,6 +997,8 @@ def reproduce(profile: str = "tiny", out_dir="reproduce", data=None, seed: int =
     if command is None:
         command = (f"stablepose reproduce --profile {profile} --out {out}"
                    + ("" if data == out / "data" else f" --data {data}") + f" --seed {seed}")
+        if category:
+            command += " --category"
         extra = {k: v for k, v in dict(variants=variants, classical=classical, epochs=epochs,
                                         max_classical_targets=max_classical_targets,
                                         max_samples=max_samples).items()
@@ -988,11 +1008,12 @@ def reproduce(profile: str = "tiny", out_dir="reproduce", data=None, seed: int =
     seconds = time.perf_counter() - start
     report = _report(profile, tree, seed, command, tables, summaries, figures,
                      used, len(targets), len(siso), len(classical_targets), names, seconds,
-                     trained, timings, patch_table, on_peer_targets, measured, call)
+                     trained, timings, patch_table, on_peer_targets, measured, call,
+                     category_rows)
     atomic_write_bytes(out / "report.md", report.encode())
     return dict(report=str(out / "report.md"), out_dir=str(out), main=tables["main"],
                 ablation=tables["ablation"], options=tables["options"], summaries=summaries,
-                vivo=vivo, trained=trained, seconds=seconds)
+                vivo=vivo, trained=trained, seconds=seconds, category=category_rows)
 
 
 TABLE_FIELDS = ("method", "label", "n_targets", "adi", "vsd", "adds", "n_targets_vivo",
@@ -1203,7 +1224,7 @@ def format_table(rows: Sequence[dict], seconds: bool = True) -> str:
 
 def _report(profile, tree, seed, command, tables, summaries, figures, config, n_targets,
             n_siso, n_classical, names, seconds, trained, timings, patch_table,
-            on_peer_targets, measured, call) -> str:
+            on_peer_targets, measured, call, category_rows=None) -> str:
     import torch
 
     paper = paper_table(tree.root)
@@ -1329,6 +1350,11 @@ def _report(profile, tree, seed, command, tables, summaries, figures, config, n_
     }
     for name, file in figures.items():
         lines += [f"![{name}]({file})", "", captions[name], ""]
+    if category_rows is not None:
+        from stablepose.category import category_markdown
+
+        lines += [category_markdown(category_rows, profile, seed, level=2,
+                                    folder="category/")]
     lines += [
         "## Reading it",
         "",

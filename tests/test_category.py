@@ -143,3 +143,23 @@ def test_cli_verb_reuses_the_finished_run(category_run, capsys):
     assert capsys.readouterr().out == category.format_category_table(table)
     with pytest.raises(SystemExit):
         main(["category", "--profile", "nope", "--out", str(out)])
+
+
+def test_reproduce_category_puts_the_table_in_the_report(category_run, tmp_path, capsys):
+    import shutil
+
+    out, table = category_run
+    for part in ("data", "runs"):  # the finished tiny experiment: reproduce reuses it
+        shutil.copytree(out / part, tmp_path / "category" / part)
+    assert main(["reproduce", "--profile", "tiny", "--out", str(tmp_path), "--variants",
+                 "stablepose", "--classical", "none", "--epochs", "1", "--category",
+                 "--quiet"]) == 0
+    printed = capsys.readouterr().out
+    assert printed.endswith(category.format_category_table(table))
+    report = (tmp_path / "report.md").read_text()
+    assert "## Category-level pose on unseen instances (profile tiny, seed 0)" in report
+    assert category.format_category_table(table) in report
+    assert "`category/category_per_category.csv`" in report
+    assert (tmp_path / "category" / "category.csv").read_text() == (out / "category.csv"
+                                                                   ).read_text()
+    assert "| category-level experiment |" in report

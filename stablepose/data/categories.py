@@ -25,13 +25,13 @@ import numpy as np
 
 from stablepose.checks import integer
 from stablepose.data.shapes import (
-    _FLIP_X,
-    _Z,
+    FLIP_X,
+    Z_AXIS,
     Part,
-    _Builder,
-    _pose,
-    _regular_polygon,
-    _rot,
+    PartBuilder,
+    exact_rotation,
+    placement,
+    regular_polygon,
 )
 
 __all__ = ["Category", "CATEGORIES", "CATEGORY_NAMES", "CategoryInstance", "draw_dims",
@@ -61,28 +61,28 @@ class Category:
     build: Callable
 
 
-def _flanged_cylinder(b: _Builder, d: dict):
+def _flanged_cylinder(b: PartBuilder, d: dict):
     rs = d["shaft_radius"]
     solid = (b.cylinder(rs, 0.0, d["shaft_length"])
              + b.cylinder(rs + d["flange_overhang"], 0.0, d["flange_thickness"]))
-    return solid, [], _Z
+    return solid, [], Z_AXIS
 
 
-def _tube(b: _Builder, d: dict):
+def _tube(b: PartBuilder, d: dict):
     half = d["length"] / 2.0
-    return b.tube(d["outer_radius"], d["outer_radius"] - d["wall"], -half, half), [_FLIP_X], _Z
+    return b.tube(d["outer_radius"], d["outer_radius"] - d["wall"], -half, half), [FLIP_X], Z_AXIS
 
 
-def _hex_nut(b: _Builder, d: dict):
+def _hex_nut(b: PartBuilder, d: dict):
     af = d["across_flats"]
     half = d["thickness_frac"] * af / 2.0
-    hexagon = _regular_polygon(6, af / 2.0 / math.cos(math.pi / 6))
+    hexagon = regular_polygon(6, af / 2.0 / math.cos(math.pi / 6))
     solid = b.prism(hexagon, -half, half) - b.cylinder(d["bore_frac"] * af / 2.0, -half - 0.005,
                                                        half + 0.005)
-    return solid, [_rot(_Z, 60), _FLIP_X], None
+    return solid, [exact_rotation(Z_AXIS, 60), FLIP_X], None
 
 
-def _square_flange(b: _Builder, d: dict):
+def _square_flange(b: PartBuilder, d: dict):
     side, pt = d["side"], d["plate_thickness"]
     rb = d["boss_radius_frac"] * side
     top = pt + d["boss_height"]
@@ -91,59 +91,59 @@ def _square_flange(b: _Builder, d: dict):
     if d["holes"]:
         c = 0.36 * side  # corner holes: 0.14 x side from both edges
         for x, y in [(c, c), (-c, c), (-c, -c), (c, -c)]:
-            solid -= b.cylinder(d["hole_radius"], -0.01, pt + 0.01, _pose("z", (x, y, 0.0)))
-    return solid, [_rot(_Z, 90)], None
+            solid -= b.cylinder(d["hole_radius"], -0.01, pt + 0.01, placement("z", (x, y, 0.0)))
+    return solid, [exact_rotation(Z_AXIS, 90)], None
 
 
-def _slotted_plate(b: _Builder, d: dict):
+def _slotted_plate(b: PartBuilder, d: dict):
     length, t = d["length"], d["thickness"]
     solid = b.box((length, d["width"], t))
     x = d["slot_length"] / 2.0 + d["boss_gap"] + d["boss_radius"]
     for sx in (-x, x):
         solid += b.cylinder(d["boss_radius"], 0.0, t / 2.0 + d["boss_height"],
-                            _pose("z", (sx, 0.0, 0.0)))
+                            placement("z", (sx, 0.0, 0.0)))
     solid -= b.box((d["slot_length"], d["slot_width"], 3.0 * t))
-    return solid, [_rot(_Z, 180)], None
+    return solid, [exact_rotation(Z_AXIS, 180)], None
 
 
-def _l_bracket(b: _Builder, d: dict):
+def _l_bracket(b: PartBuilder, d: dict):
     bl, uh, w, t = d["base_length"], d["upright_height"], d["width"], d["thickness"]
     solid = b.box((bl, w, t), (bl / 2.0, 0.0, t / 2.0)) + b.box((t, w, uh), (t / 2.0, 0.0,
                                                                             uh / 2.0))
     x = t + 0.6 * (bl - t)
     ys = (0.0,) if d["base_holes"] == 1 else (-w / 4.0, w / 4.0)
     for y in ys:
-        solid -= b.cylinder(d["hole_radius"], -0.01, t + 0.01, _pose("z", (x, y, 0.0)))
+        solid -= b.cylinder(d["hole_radius"], -0.01, t + 0.01, placement("z", (x, y, 0.0)))
     if d["upright_hole"]:
         solid -= b.cylinder(d["hole_radius"], -0.01, t + 0.01,
-                            _pose("x", (0.0, 0.0, t + 0.6 * (uh - t))))
+                            placement("x", (0.0, 0.0, t + 0.6 * (uh - t))))
     return solid, [], None
 
 
-def _pillow_block(b: _Builder, d: dict):
+def _pillow_block(b: PartBuilder, d: dict):
     bl, bt, depth = d["base_length"], d["base_thickness"], d["depth"]
     uw, uh = d["upright_width"], d["upright_height"]
     xu = -bl / 2.0 + d["upright_inset"] + uw / 2.0
     solid = b.box((bl, depth, bt), (0.0, 0.0, bt / 2.0)) + b.box((uw, depth, uh),
                                                                  (xu, 0.0, uh / 2.0))
     rb = d["bore_frac"] * min(uw, uh - bt) / 2.0
-    solid -= b.cylinder(rb, -depth, depth, _pose("y", (xu, 0.0, (bt + uh) / 2.0)))
+    solid -= b.cylinder(rb, -depth, depth, placement("y", (xu, 0.0, (bt + uh) / 2.0)))
     if d["mounting_hole"]:
         x = (xu + uw / 2.0 + bl / 2.0) / 2.0  # middle of the free base
-        solid -= b.cylinder(d["hole_radius"], -0.01, bt + 0.01, _pose("z", (x, 0.0, 0.0)))
+        solid -= b.cylinder(d["hole_radius"], -0.01, bt + 0.01, placement("z", (x, 0.0, 0.0)))
     return solid, [], None
 
 
-def _housing(b: _Builder, d: dict):
+def _housing(b: PartBuilder, d: dict):
     L, W, H, w = d["length"], d["width"], d["height"], d["wall"]
     solid = b.box((L, W, H)) - b.box((L - 2 * w, W - 2 * w, H), (0.0, 0.0, w))
     rb = d["boss_radius"]
-    solid += b.cylinder(rb, L / 2.0 - w / 2.0, L / 2.0 + d["boss_length"], _pose("x"))
+    solid += b.cylinder(rb, L / 2.0 - w / 2.0, L / 2.0 + d["boss_length"], placement("x"))
     solid -= b.cylinder(d["bore_frac"] * rb, L / 2.0 - w - 0.005,
-                        L / 2.0 + d["boss_length"] + 0.005, _pose("x"))
+                        L / 2.0 + d["boss_length"] + 0.005, placement("x"))
     if d["wall_hole"]:
         solid -= b.cylinder(d["hole_radius"], -W / 2.0 - 0.005, -W / 2.0 + w + 0.002,
-                            _pose("y", (L / 4.0, 0.0, w / 2.0)))
+                            placement("y", (L / 4.0, 0.0, w / 2.0)))
     return solid, [], None
 
 
@@ -255,7 +255,7 @@ def make_instance(category: str, instance: int, obj_id: int = 1, seed: int = 0
         seed: master seed of the draw (:func:`draw_dims`).
     """
     dims = draw_dims(category, instance, seed)
-    builder = _Builder()
+    builder = PartBuilder()
     solid, discrete, axis = _category(category).build(builder, dims)
     part = builder.finish(solid, f"{category}_{instance:03d}", obj_id, discrete, axis)
     return CategoryInstance(category, int(instance), dims, part)

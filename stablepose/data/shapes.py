@@ -33,6 +33,13 @@ from stablepose.geometry import make_transform, rotation_about_axis
 
 __all__ = [
     "Surface",
+    "PartBuilder",
+    "placement",
+    "exact_rotation",
+    "regular_polygon",
+    "FLIP_X",
+    "FLIP_Y",
+    "Z_AXIS",
     "Part",
     "PART_NAMES",
     "PART_DESCRIPTIONS",
@@ -252,7 +259,7 @@ def _segments(radius: float) -> int:
     return max(72, 12 * math.ceil(needed / 12))
 
 
-def _pose(axis: str = "z", t=(0.0, 0.0, 0.0)) -> np.ndarray:
+def placement(axis: str = "z", t=(0.0, 0.0, 0.0)) -> np.ndarray:
     """Placement of a primitive whose local z axis becomes ``axis`` ('x', 'y' or 'z')."""
     R = {"z": np.eye(3),
          "x": rotation_about_axis([0, 1, 0], math.pi / 2),
@@ -260,8 +267,13 @@ def _pose(axis: str = "z", t=(0.0, 0.0, 0.0)) -> np.ndarray:
     return make_transform(R, t)
 
 
-class _Builder:
-    """Makes primitives as manifold3d solids whose triangles carry global surface indices."""
+class PartBuilder:
+    """Makes primitives as manifold3d solids whose triangles carry global surface indices.
+
+    The library parts and the procedural categories (:mod:`stablepose.data.categories`) are
+    built with it: each primitive records its exact surfaces, so that the booleans of the
+    solids keep every triangle's surface label.
+    """
 
     def __init__(self):
         self.surfaces: list[Surface] = []
@@ -398,121 +410,124 @@ def _group_closure(generators: list[np.ndarray]) -> list[np.ndarray]:
     return group[1:]
 
 
-def _rot(axis, degrees: float) -> np.ndarray:
+def exact_rotation(axis, degrees: float) -> np.ndarray:
+    """(3, 3) rotation by ``degrees`` about ``axis``, rounded to 1e-15 so that quarter and half
+    turns are exact (a symmetry must map vertices onto vertices), with no ``-0.0``."""
     return np.round(rotation_about_axis(axis, math.radians(degrees)), 15) + 0.0  # no -0.0
 
 
-_FLIP_X = _rot([1, 0, 0], 180)
-_FLIP_Y = _rot([0, 1, 0], 180)
-_Z = np.array([0.0, 0.0, 1.0])
+FLIP_X = exact_rotation([1, 0, 0], 180)  # the half turns of parts symmetric end to end
+FLIP_Y = exact_rotation([0, 1, 0], 180)
+Z_AXIS = np.array([0.0, 0.0, 1.0])        # the axis of every turned part
 
 
-def _regular_polygon(k: int, circumradius: float) -> np.ndarray:
+def regular_polygon(k: int, circumradius: float) -> np.ndarray:
+    """(k, 2) vertices of a regular k-gon, counter-clockwise, the first on the +x axis."""
     theta = 2.0 * math.pi * np.arange(k) / k
     return circumradius * np.c_[np.cos(theta), np.sin(theta)]
 
 
 # Each builder returns (solid, discrete generators, continuous axis). Dimensions in metres.
 
-def _flanged_cylinder(b: _Builder):
-    return b.cylinder(0.02, 0.0, 0.07) + b.cylinder(0.04, 0.0, 0.012), [], _Z
+def _flanged_cylinder(b: PartBuilder):
+    return b.cylinder(0.02, 0.0, 0.07) + b.cylinder(0.04, 0.0, 0.012), [], Z_AXIS
 
 
-def _stepped_cylinder(b: _Builder):
+def _stepped_cylinder(b: PartBuilder):
     solid = b.cylinder(0.03, -0.02, 0.02) + b.cylinder(0.018, -0.045, 0.045)
-    return solid, [_FLIP_X], _Z
+    return solid, [FLIP_X], Z_AXIS
 
 
-def _tube(b: _Builder):
-    return b.tube(0.025, 0.019, -0.05, 0.05), [_FLIP_X], _Z
+def _tube(b: PartBuilder):
+    return b.tube(0.025, 0.019, -0.05, 0.05), [FLIP_X], Z_AXIS
 
 
-def _plug(b: _Builder):
+def _plug(b: PartBuilder):
     solid = (b.cylinder(0.028, 0.0, 0.015) + b.cylinder(0.016, 0.01, 0.06)
              + b.cylinder(0.016, 0.06, 0.066, radius_top=0.011))
-    return solid, [], _Z
+    return solid, [], Z_AXIS
 
 
-def _pulley(b: _Builder):
+def _pulley(b: PartBuilder):
     groove = b.tube(0.06, 0.036, -0.005, 0.005)
     solid = b.cylinder(0.045, -0.015, 0.015) - groove - b.cylinder(0.008, -0.02, 0.02)
-    return solid, [_FLIP_X], _Z
+    return solid, [FLIP_X], Z_AXIS
 
 
-def _hex_nut(b: _Builder):
-    hexagon = _regular_polygon(6, 0.025 / math.cos(math.pi / 6))
+def _hex_nut(b: PartBuilder):
+    hexagon = regular_polygon(6, 0.025 / math.cos(math.pi / 6))
     solid = b.prism(hexagon, -0.011, 0.011) - b.cylinder(0.0125, -0.02, 0.02)
-    return solid, [_rot(_Z, 60), _FLIP_X], None
+    return solid, [exact_rotation(Z_AXIS, 60), FLIP_X], None
 
 
-def _hex_standoff(b: _Builder):
-    hexagon = _regular_polygon(6, 0.015 / math.cos(math.pi / 6))
+def _hex_standoff(b: PartBuilder):
+    hexagon = regular_polygon(6, 0.015 / math.cos(math.pi / 6))
     solid = (b.prism(hexagon, -0.025, 0.025) + b.cylinder(0.008, 0.02, 0.045)
              - b.cylinder(0.006, -0.03, -0.005))
-    return solid, [_rot(_Z, 60)], None
+    return solid, [exact_rotation(Z_AXIS, 60)], None
 
 
-def _square_flange(b: _Builder):
+def _square_flange(b: PartBuilder):
     solid = b.box((0.09, 0.09, 0.012), (0, 0, 0.006)) + b.cylinder(0.022, 0.006, 0.047)
     solid -= b.cylinder(0.012, -0.01, 0.06)
     for x, y in [(0.032, 0.032), (-0.032, 0.032), (-0.032, -0.032), (0.032, -0.032)]:
-        solid -= b.cylinder(0.0055, -0.01, 0.02, _pose("z", (x, y, 0.0)))
-    return solid, [_rot(_Z, 90)], None
+        solid -= b.cylinder(0.0055, -0.01, 0.02, placement("z", (x, y, 0.0)))
+    return solid, [exact_rotation(Z_AXIS, 90)], None
 
 
-def _block_with_bore(b: _Builder):
+def _block_with_bore(b: PartBuilder):
     solid = (b.box((0.10, 0.06, 0.04)) - b.cylinder(0.012, -0.03, 0.03)
-             - b.cylinder(0.006, -0.04, 0.04, _pose("y")))
-    return solid, [_FLIP_X, _FLIP_Y], None
+             - b.cylinder(0.006, -0.04, 0.04, placement("y")))
+    return solid, [FLIP_X, FLIP_Y], None
 
 
-def _t_connector(b: _Builder):
-    outer = b.cylinder(0.016, -0.06, 0.06, _pose("x")) + b.cylinder(0.014, 0.0, 0.05)
-    bore = b.cylinder(0.010, -0.07, 0.07, _pose("x")) + b.cylinder(0.009, 0.0, 0.06)
-    return outer - bore, [_rot(_Z, 180)], None
+def _t_connector(b: PartBuilder):
+    outer = b.cylinder(0.016, -0.06, 0.06, placement("x")) + b.cylinder(0.014, 0.0, 0.05)
+    bore = b.cylinder(0.010, -0.07, 0.07, placement("x")) + b.cylinder(0.009, 0.0, 0.06)
+    return outer - bore, [exact_rotation(Z_AXIS, 180)], None
 
 
-def _slotted_plate(b: _Builder):
+def _slotted_plate(b: PartBuilder):
     solid = b.box((0.12, 0.05, 0.008))
     for x in (-0.04, 0.04):
-        solid += b.cylinder(0.008, 0.0, 0.019, _pose("z", (x, 0.0, 0.0)))
+        solid += b.cylinder(0.008, 0.0, 0.019, placement("z", (x, 0.0, 0.0)))
     solid -= b.box((0.03, 0.01, 0.03))
-    return solid, [_rot(_Z, 180)], None
+    return solid, [exact_rotation(Z_AXIS, 180)], None
 
 
-def _l_bracket(b: _Builder):
+def _l_bracket(b: PartBuilder):
     solid = b.box((0.09, 0.05, 0.008), (0.045, 0.0, 0.004)) + b.box((0.008, 0.05, 0.06),
                                                                     (0.004, 0.0, 0.03))
-    solid -= b.cylinder(0.005, -0.01, 0.02, _pose("z", (0.06, 0.0, 0.0)))
-    solid -= b.cylinder(0.007, -0.01, 0.02, _pose("x", (0.0, 0.0, 0.038)))
+    solid -= b.cylinder(0.005, -0.01, 0.02, placement("z", (0.06, 0.0, 0.0)))
+    solid -= b.cylinder(0.007, -0.01, 0.02, placement("x", (0.0, 0.0, 0.038)))
     return solid, [], None
 
 
-def _stepped_block(b: _Builder):
+def _stepped_block(b: PartBuilder):
     solid = b.box((0.08, 0.05, 0.04)) - b.box((0.05, 0.07, 0.03), (0.025, 0.0, 0.02))
-    solid -= b.cylinder(0.007, -0.03, 0.03, _pose("z", (-0.02, 0.01, 0.0)))
+    solid -= b.cylinder(0.007, -0.03, 0.03, placement("z", (-0.02, 0.01, 0.0)))
     return solid, [], None
 
 
-def _pillow_block(b: _Builder):
+def _pillow_block(b: PartBuilder):
     solid = b.box((0.10, 0.04, 0.012), (0.0, 0.0, 0.006)) + b.box((0.05, 0.04, 0.045),
                                                                   (-0.015, 0.0, 0.0225))
-    solid -= b.cylinder(0.012, -0.03, 0.03, _pose("y", (-0.015, 0.0, 0.028)))
-    solid -= b.cylinder(0.0045, -0.01, 0.02, _pose("z", (0.037, 0.0, 0.0)))
+    solid -= b.cylinder(0.012, -0.03, 0.03, placement("y", (-0.015, 0.0, 0.028)))
+    solid -= b.cylinder(0.0045, -0.01, 0.02, placement("z", (0.037, 0.0, 0.0)))
     return solid, [], None
 
 
-def _d_shaft(b: _Builder):
+def _d_shaft(b: PartBuilder):
     solid = b.cylinder(0.012, 0.0, 0.062) + b.cylinder(0.018, 0.06, 0.08)
     solid -= b.box((0.02, 0.04, 0.05), (0.018, 0.0, 0.02))
     return solid, [], None
 
 
-def _housing(b: _Builder):
+def _housing(b: PartBuilder):
     solid = b.box((0.08, 0.06, 0.04)) - b.box((0.066, 0.046, 0.04), (0.0, 0.0, 0.01))
-    solid += b.cylinder(0.01, 0.035, 0.055, _pose("x", (0.0, 0.0, 0.0)))
-    solid -= b.cylinder(0.006, 0.02, 0.06, _pose("x"))
-    solid -= b.cylinder(0.005, -0.04, -0.02, _pose("y", (0.02, 0.0, 0.005)))
+    solid += b.cylinder(0.01, 0.035, 0.055, placement("x", (0.0, 0.0, 0.0)))
+    solid -= b.cylinder(0.006, 0.02, 0.06, placement("x"))
+    solid -= b.cylinder(0.005, -0.04, -0.02, placement("y", (0.02, 0.0, 0.005)))
     return solid, [], None
 
 
@@ -571,7 +586,7 @@ PART_DESCRIPTIONS = {
 def _library() -> tuple[Part, ...]:
     parts = []
     for obj_id, (name, build) in enumerate(_BUILDERS.items(), start=1):
-        builder = _Builder()
+        builder = PartBuilder()
         solid, discrete, axis = build(builder)
         parts.append(builder.finish(solid, name, obj_id, discrete, axis))
     return tuple(parts)
