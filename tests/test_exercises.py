@@ -184,6 +184,21 @@ def recall(errors, diameters):
     return float(np.mean(errors < 0.1 * diameters))
 
 
+def within_10deg10cm(T_est, T_gt, symmetries, axis):
+    def angle(a, b):
+        return np.degrees(np.arctan2(np.linalg.norm(np.cross(a, b)), a @ b))
+
+    errors = []
+    for S in [np.eye(4), *symmetries]:
+        R = (T_gt @ S)[:3, :3]
+        if axis is None:
+            errors.append(np.degrees(np.arccos(np.clip((np.trace(R.T @ T_est[:3, :3]) - 1) / 2,
+                                                       -1.0, 1.0))))
+        else:
+            errors.append(angle(T_est[:3, :3] @ axis, R @ axis))
+    return bool(min(errors) <= 10 and np.linalg.norm(T_est[:3, 3] - T_gt[:3, 3]) <= 0.10)
+
+
 def vsd(dist_est, dist_gt, dist_test, delta, tau):
     missing = dist_test == 0
     visible_gt = (dist_gt > 0) & ((dist_gt - dist_test <= delta) | missing)
@@ -214,7 +229,7 @@ def _assert_explains(check, wrong, pattern):
     (ex.check_point_to_axis_loss, point_to_axis_loss), (ex.check_free_twists, free_twists),
     (ex.check_symmetric_loss, symmetric_loss), (ex.check_quat_mean, quat_mean),
     (ex.check_reconcile, reconcile), (ex.check_add, add), (ex.check_mssd, mssd),
-    (ex.check_recall, recall), (ex.check_vsd, vsd)])
+    (ex.check_recall, recall), (ex.check_vsd, vsd), (ex.check_10deg10cm, within_10deg10cm)])
 def test_checkers_pass_the_solutions(check, answer, capsys):
     check(answer)
     assert capsys.readouterr().out.startswith("Correct")
@@ -283,7 +298,9 @@ def _calls_reconcile(poses, symmetries, reference):
     (ex.check_recall, lambda errors, diameters: metrics.recall(errors, 0.1 * diameters)),
     (ex.check_quat_mean, geometry.quat_mean), (ex.check_reconcile, _calls_reconcile),
     (ex.check_patch_iou, _calls_evaluate),
-    (ex.check_point_to_point_loss, _torch_point_to_point)])           # torch inside numpy
+    (ex.check_point_to_point_loss, _torch_point_to_point),            # torch inside numpy
+    (ex.check_10deg10cm, lambda T_est, T_gt, S, axis: metrics.rot_trans_errors(
+        T_est, T_gt, axis)[0] <= 10)])
 def test_checkers_refuse_the_kits_reference(check, reference):
     _assert_explains(check, reference, r"Your function calls `stablepose\.[a-z_.]+`, the kit's own")
 
@@ -802,3 +819,38 @@ def test_planar_cell_constants_are_the_extractor_defaults():
 
     p = organized.PatchParams()
     assert (p.sigma_coeff, p.sigma_margin, p.planar_k) == (1.425e-3, 1e-3, 2.0)
+
+
+# ----------------------------------------------------------------------------- 06 10°10cm
+
+def _ten_ten_with(symmetries=True, axis=True, axis_as_line=False):
+    def wrong(T_est, T_gt, S, a):
+        discrete = S if symmetries else []
+        if not axis or a is None:
+            return within_10deg10cm(T_est, T_gt, discrete, None)
+        if axis_as_line:
+            r = min(np.degrees(np.arccos(min(abs((T_est[:3, :3] @ a) @ ((T_gt @ D)[:3, :3] @ a)),
+                                             1.0))) for D in [np.eye(4), *discrete])
+            return bool(r <= 10 and np.linalg.norm(T_est[:3, 3] - T_gt[:3, 3]) <= 0.10)
+        return within_10deg10cm(T_est, T_gt, discrete, a)
+    return wrong
+
+
+def _ten_ten_rotation_only(T_est, T_gt, S, a):
+    T = T_gt.copy()
+    T[:3, 3] = T_est[:3, 3]   # the translation error left out
+    return within_10deg10cm(T_est, T, S, a)
+
+
+@pytest.mark.parametrize("wrong, message", [
+    (_ten_ten_with(symmetries=False), "hex nut turned 120 degrees.*one of its symmetries"),
+    (_ten_ten_with(axis=False), "tube spun 73 degrees.*cannot be seen"),
+    (_ten_ten_with(axis_as_line=True), "flanged cylinder.*do not take \\|cos\\|"),
+    (_ten_ten_rotation_only, "10.5 cm off.*translation error"),
+    (lambda T_est, T_gt, S, a: True, "14 degrees off"),
+    (lambda T_est, T_gt, S, a: False, "6 degrees and 4 cm off"),
+    (lambda T_est, T_gt, S, a: 1.0, "returned float; return a bool"),
+    (lambda T_est, T_gt, S, a: None, "returned NoneType"),
+])
+def test_10deg10cm_mistakes_are_explained(wrong, message):
+    _assert_explains(ex.check_10deg10cm, wrong, message)

@@ -28,7 +28,7 @@ checkers. Chapters (exercise numbers as in the notebooks):
 - 05 symmetry: :func:`check_assignment`, :func:`check_symmetric_loss`, :func:`check_quat_mean`,
   :func:`check_reconcile`;
 - 06 evaluation: :func:`check_add`, :func:`check_adi`, :func:`check_mssd`, :func:`check_recall`,
-  :func:`check_vsd`.
+  :func:`check_vsd`, :func:`check_10deg10cm` (category level).
 
 Checkers that need torch (chapters 03 and 04, and 05's symmetric loss) import it when called.
 """
@@ -64,6 +64,7 @@ from stablepose.exercises.ch05_symmetry import (
     check_symmetric_loss,
 )
 from stablepose.exercises.ch06_evaluation import (
+    check_10deg10cm,
     check_add,
     check_adi,
     check_mssd,
@@ -98,4 +99,5 @@ __all__ = [
     "check_mssd",
     "check_recall",
     "check_vsd",
+    "check_10deg10cm",
 ]

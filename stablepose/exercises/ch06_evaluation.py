@@ -313,3 +313,85 @@ def check_vsd(answer: Callable) -> None:
            "pixels outside the intersection and those inside with |d_gt - d_est| >= tau.",
             atol=1e-12)
     _say("Correct: your VSD matches metrics.vsd on a scene with an occluder and missing depth.")
+
+
+# ----------------------------------------------------------------------------- 06 10°10cm
+
+def _ten_ten_cases(rng: np.random.Generator):
+    """(name, T_est, T_gt, symmetries (M, 4, 4), axis or None, hint) of Exercise 06.6: each
+    case is one that a typical mistake judges wrongly (the hint says which)."""
+    T_gt = _pose(rng, (0.03, -0.02, 0.8))
+    z = np.array([0.0, 0.0, 1.0])
+    none = np.zeros((0, 4, 4))
+    nut = _discrete_symmetries(6)[1:]                                  # 6-fold, about z
+
+    def turn(axis, degrees):
+        return geometry.make_transform(geometry.rotation_about_axis(axis, np.radians(degrees)),
+                                       np.zeros(3))
+
+    flip = turn([1, 0, 0], 180)[None]
+    symmetric = ("Its rotation error is the smallest over the symmetric ground truths "
+                 "T_gt @ S, S in the identity and every one of `symmetries`.")
+    return [
+        ("an asymmetric part 6 degrees and 4 cm off", T_gt @ _nudge(6, [0.04, 0, 0]), T_gt,
+         none, None, "Both errors are within the limits. (With no symmetries, the set of "
+         "ground truths is T_gt alone: did you forget the identity?)"),
+        ("an asymmetric part 14 degrees off", T_gt @ _nudge(14, [0.0, 0.01, 0]), T_gt, none,
+         None, "The rotation error is the angle of R_gt^T R_est, arccos((trace - 1) / 2), in "
+         "degrees; compare it with 10."),
+        ("an asymmetric part 3 degrees and 10.5 cm off", T_gt @ _nudge(3, [0.0, 0.105, 0]),
+         T_gt, none, None, "The translation error is |t_est - t_gt| in metres; compare it "
+         "with 0.10 m (10 cm)."),
+        ("a hex nut turned 120 degrees about its axis, 5 degrees off",
+         T_gt @ nut[1] @ _nudge(5, [0, 0, 0]), T_gt, nut, None,
+         "The nut turned by one of its symmetries looks exactly like the truth. " + symmetric),
+        ("a hex nut turned 30 degrees about its axis", T_gt @ turn(z, 30),
+         T_gt, nut, None, "30 degrees is halfway between two of the nut's equivalents: the "
+         "nearest symmetric ground truth is 30 degrees away."),
+        ("a tube spun 73 degrees about its axis, 4 degrees off",
+         T_gt @ turn(z, 73) @ turn([1, 0, 0], 4), T_gt, flip, z,
+         "Rotation about a continuous symmetry axis cannot be seen: the error is the angle "
+         "between the axis as each pose maps it, angle(R_est a, R_gt a)."),
+        ("a tube tilted 12 degrees", T_gt @ turn([1, 0, 0], 12), T_gt, flip, z,
+         "Tilting the axis can be seen: the angle between R_est a and R_gt a is the tilt."),
+        ("a tube turned end over end and spun 40 degrees",
+         T_gt @ flip[0] @ turn(z, 40), T_gt, flip, z,
+         "The tube's half turn is one of its discrete symmetries: take the axis angle against "
+         "every symmetric ground truth T_gt @ S and keep the smallest."),
+        ("a flanged cylinder turned end over end", T_gt @ flip[0], T_gt, none, z,
+         "This part has a continuous axis but no half turn: its axis is a direction, not a "
+         "line. The estimate maps a to -a, 180 degrees from the truth (do not take |cos|)."),
+    ]
+
+
+@_checker("stablepose.metrics:rot_trans_errors", "stablepose.category:category_errors",
+          "stablepose.metrics:category_summary")
+def check_10deg10cm(answer: Callable) -> None:
+    """Exercise 06.6: ``answer(T_est, T_gt, symmetries, axis) -> bool``, the 10°10cm verdict.
+
+    True when the symmetry-aware rotation error is at most 10 degrees and the translation
+    error at most 10 cm, as NOCS scores category-level poses: the rotation error is the
+    minimum over the ground truths ``T_gt @ S`` (``S`` the identity and each of the (M, 4, 4)
+    discrete ``symmetries``) of the angle of ``R_gt^T R_est``, or, for an object with a
+    continuous symmetry ``axis`` ((3,) model frame), of the angle between the axis as each
+    pose maps it. Cases: asymmetric parts inside and outside each limit, a hex nut turned by
+    a symmetry and between two, tubes spun, tilted and flipped, and a flanged cylinder
+    (continuous axis, no flip) turned end over end. The references are
+    ``stablepose.metrics.rot_trans_errors`` and ``stablepose.category.category_errors``.
+    """
+    from stablepose import metrics
+
+    rng = np.random.default_rng(66)
+    for name, T_est, T_gt, symmetries, axis, hint in _ten_ten_cases(rng):
+        truths = [T_gt] + [T_gt @ S for S in symmetries]
+        errors = [metrics.rot_trans_errors(T_est, T, axis) for T in truths]
+        expected = min(r for r, _ in errors) <= 10.0 and errors[0][1] <= 0.10
+        args = (T_est, T_gt, symmetries, None if axis is None else axis.copy())
+        result, _ = _call(answer, *(a.copy() if isinstance(a, np.ndarray) else a for a in args))
+        if not isinstance(result, (bool, np.bool_)):
+            _fail(f"Your function returned {type(result).__name__}; return a bool (True when "
+                  "the pose is within 10 degrees and 10 cm).")
+        if bool(result) != expected:
+            _fail(f"On {name}, your verdict ({bool(result)}) is not the right one.", hint)
+    _say("Correct: your 10°10cm verdict is right on asymmetric, discretely symmetric and "
+         "continuously symmetric parts.")
