@@ -47,7 +47,7 @@ DEFAULT_CHECKPOINT = Path(__file__).resolve().parent / "checkpoints" / "small_cp
 """The network shipped with the kit (see ``stablepose/checkpoints/README.md``)."""
 
 N_MODEL_POINTS = 1000  # model surface points for ADI and ICP
-CORRECT_FRACTION = metrics.SISO_ADD_THRESHOLD  # ADI below 0.1 x diameter counts as correct
+CORRECT_FRACTION = metrics.SISO_ADD_THRESHOLD  # an error below 0.1 x diameter counts as correct
 
 
 @dataclass
@@ -66,6 +66,9 @@ class ObjectResult:
         n_groups: stable groups whose poses were averaged (0 on a fallback).
         diameter: object diameter, metres.
         adi: ADI error, metres (inf without a pose).
+        mssd: MSSD error, metres (inf without a pose): BOP 2019's maximum distance to the
+            closest symmetric ground truth, which a wrong turn of a compact part does not
+            pass, as it may pass ADI.
         rotation_deg: rotation error to the closest symmetric ground truth, degrees.
         translation: translation error to that same ground truth, metres.
         seconds: time spent on this object (the batched network pass shared evenly).
@@ -87,6 +90,7 @@ class ObjectResult:
     n_groups: int
     diameter: float
     adi: float
+    mssd: float
     rotation_deg: float
     translation: float
     seconds: float
@@ -97,7 +101,14 @@ class ObjectResult:
 
     @property
     def correct(self) -> bool:
-        """ADI below 0.1 x diameter."""
+        """MSSD below 0.1 x diameter: the pose is right in place *and* turn (symmetries
+        resolved). ADI alone forgives a part in the right place turned the wrong way, whose
+        surface still lies near the true one (:attr:`adi_correct`)."""
+        return bool(self.mssd < CORRECT_FRACTION * self.diameter)
+
+    @property
+    def adi_correct(self) -> bool:
+        """ADI below 0.1 x diameter, the paper's criterion (shown beside :attr:`correct`)."""
         return bool(self.adi < CORRECT_FRACTION * self.diameter)
 
 
@@ -120,14 +131,16 @@ class DemoResult:
     seconds: float
 
     def summary(self) -> str:
-        """One line: correct poses, routes, times."""
+        """One line: correct poses (MSSD, and ADI), routes, times."""
         n = len(self.objects)
         correct = sum(o.correct for o in self.objects)
+        adi_correct = sum(o.adi_correct for o in self.objects)
         routes = {}
         for o in self.objects:
             routes[o.route or o.status] = routes.get(o.route or o.status, 0) + 1
         per_object = np.mean([o.seconds for o in self.objects]) if n else math.nan
-        return (f"{correct}/{n} poses correct (ADI < {CORRECT_FRACTION:g} d); routes: "
+        return (f"{correct}/{n} poses correct (MSSD < {CORRECT_FRACTION:g} d; ADI < "
+                f"{CORRECT_FRACTION:g} d: {adi_correct}/{n}); routes: "
                 + ", ".join(f"{k} {v}" for k, v in routes.items())
                 + f"; {per_object:.2f} s per object, {self.seconds:.1f} s in all")
 
@@ -157,8 +170,8 @@ def object_info(part) -> dict:
     return info
 
 
-def pose_errors(T_est, T_gt, model_points, symmetries) -> tuple[float, float, float]:
-    """ADI, and the rotation/translation errors to the closest symmetric ground truth.
+def pose_errors(T_est, T_gt, model_points, symmetries) -> tuple[float, float, float, float]:
+    """ADI, MSSD, and the rotation/translation errors to the closest symmetric ground truth.
 
     Args:
         T_est, T_gt: (4, 4) ``T_m2c``, metres.
@@ -166,15 +179,17 @@ def pose_errors(T_est, T_gt, model_points, symmetries) -> tuple[float, float, fl
         symmetries: (S, 4, 4) the object's symmetry set (identity included).
 
     Returns:
-        ``(adi metres, rotation degrees, translation metres)``; the last two are taken at the
-        ``T_gt @ S`` whose rotation is closest to ``T_est``'s.
+        ``(adi metres, mssd metres, rotation degrees, translation metres)``; the last two
+        are taken at the ``T_gt @ S`` whose rotation is closest to ``T_est``'s.
     """
     T_est = geometry.check_rigid(T_est, "T_est")
     candidates = geometry.check_rigid(T_gt, "T_gt") @ geometry.check_rigid(symmetries,
                                                                             "symmetries")
     angles = geometry.rotation_angle(T_est[:3, :3], candidates[:, :3, :3])
     best = int(np.argmin(angles))
-    return (metrics.adi(T_est, T_gt, model_points), math.degrees(float(angles[best])),
+    return (metrics.adi(T_est, T_gt, model_points),
+            metrics.mssd(T_est, T_gt, model_points, symmetries),
+            math.degrees(float(angles[best])),
             float(np.linalg.norm(T_est[:3, 3] - candidates[best, :3, 3])))
 
 
@@ -222,12 +237,13 @@ def run_demo(seed: int = 0, out="stablepose_demo", checkpoint=None, icp: bool = 
     for k, (inst, part, info, pts, est) in enumerate(zip(scene.instances, used, infos, points,
                                                          estimates, strict=True)):
         errors = (pose_errors(est.T_m2c, inst.T_m2c, pts, symmetry_transforms(info))
-                  if est.ok else (math.inf, math.nan, math.nan))
+                  if est.ok else (math.inf, math.inf, math.nan, math.nan))
         objects.append(ObjectResult(
             index=k, name=part.name, obj_id=part.obj_id, symmetry_class=info["symmetry_class"],
             visib_fract=inst.visib_fract, status=est.status, route=est.route,
             n_patches=est.n_patches, n_groups=len(est.group_weights), diameter=part.diameter,
-            adi=errors[0], rotation_deg=errors[1], translation=errors[2], seconds=est.seconds,
+            adi=errors[0], mssd=errors[1], rotation_deg=errors[2], translation=errors[3],
+            seconds=est.seconds,
             T_est=est.T_m2c, T_gt=inst.T_m2c, free_dofs=est.free_dofs,
             under_determined=est.under_determined))
     path = None
@@ -238,10 +254,11 @@ def run_demo(seed: int = 0, out="stablepose_demo", checkpoint=None, icp: bool = 
 
 
 def format_table(objects: list[ObjectResult]) -> str:
-    """A fixed-width text table, one row per object."""
+    """A fixed-width text table, one row per object; ``ok`` is :attr:`ObjectResult.correct`
+    (MSSD below 0.1 x diameter)."""
     header = (f"{'#':>2} {'part':<17}{'symmetry':<11}{'visib':>6}  {'route':<17}{'patches':>7}"
-              f"{'groups':>7}{'free':>5}{'ADI mm':>9}{'ADI/d':>7}  {'ok':<3}{'rot deg':>8}"
-              f"{'trans mm':>9}{'s':>6}")
+              f"{'groups':>7}{'free':>5}{'ADI mm':>9}{'ADI/d':>7}{'MSSD/d':>7}  {'ok':<3}"
+              f"{'rot deg':>8}{'trans mm':>9}{'s':>6}")
     rows = [header, "-" * len(header)]
     for o in objects:
         if o.status != "ok":
@@ -252,7 +269,8 @@ def format_table(objects: list[ObjectResult]) -> str:
         rows.append(
             f"{o.index:>2} {o.name:<17}{o.symmetry_class:<11}{o.visib_fract:>6.2f}  "
             f"{o.route:<17}{o.n_patches:>7d}{o.n_groups:>7d}{free:>5}{o.adi * 1e3:>9.1f}"
-            f"{o.adi / o.diameter:>7.3f}  {'yes' if o.correct else 'no':<3}"
+            f"{o.adi / o.diameter:>7.3f}{o.mssd / o.diameter:>7.3f}  "
+            f"{'yes' if o.correct else 'no':<3}"
             f"{o.rotation_deg:>8.1f}{o.translation * 1e3:>9.1f}{o.seconds:>6.2f}")
     if any(o.under_determined for o in objects):
         rows.append("* under-determined: the observed patches leave that many rigid motions "
@@ -317,7 +335,8 @@ def draw_figure(scene, parts, objects: list[ObjectResult], path, title: str = ""
                     fontweight="bold", bbox=dict(boxstyle="round,pad=0.15", fc="white",
                                                  ec=colours[k], alpha=0.8))
     verdicts = [f"{k} {o.name}: " + ("no pose" if o.status != "ok" else
-                                    f"ADI {o.adi * 1e3:.1f} mm, {'ok' if o.correct else 'wrong'}"
+                                    f"ADI {o.adi * 1e3:.1f} mm, MSSD {o.mssd * 1e3:.1f} mm, "
+                                    f"{'ok' if o.correct else 'wrong'}"
                                     + (f", {o.free_dofs} DoF free" if o.under_determined else ""))
                 for k, o in enumerate(objects)]
     axes[1].legend(handles=[Line2D([], [], color="0.2", ls="--", label="ground truth"),
@@ -345,8 +364,9 @@ def evaluate(checkpoint, data_dir, split: str = "test", icp: bool = False,
     Targets at least 10 % visible count (BOP); a target without a pose counts as wrong.
 
     Returns:
-        dict: ``n_targets``, ``adi_recall`` (ADI < 0.1 d), ``routes`` (targets per route, or
-        per status when no pose), ``recall_by_symmetry`` (class -> recall, targets),
+        dict: ``n_targets``, ``mssd_recall`` (MSSD < 0.1 d, the demo's "correct"),
+        ``adi_recall`` (ADI < 0.1 d, the paper's), ``routes`` (targets per route, or per
+        status when no pose), ``recall_by_symmetry`` (class -> MSSD recall, targets),
         ``median_rotation_deg`` and ``median_translation_mm`` (of the estimated poses),
         ``seconds_per_object``.
     """
@@ -371,7 +391,7 @@ def evaluate(checkpoint, data_dir, split: str = "test", icp: bool = False,
         for t, est in zip(targets, estimates, strict=True):
             info = ds.models_info[t.obj_id]
             errors = (pose_errors(est.T_m2c, t.T_m2c, points[t.obj_id], symmetries[t.obj_id])
-                      if est.ok else (math.inf, math.nan, math.nan))
+                      if est.ok else (math.inf, math.inf, math.nan, math.nan))
             rows.append((info["symmetry_class"], est.route or est.status, info["diameter"],
                          *errors))
             seconds.append(est.seconds)
@@ -379,12 +399,13 @@ def evaluate(checkpoint, data_dir, split: str = "test", icp: bool = False,
         raise ValueError(f"data_dir: no target at least {metrics.MIN_VISIB_FRACT:.0%} visible "
                          f"in {data_dir} split {split!r}")
     sym = np.array([r[0] for r in rows])
-    d, adi, rot, trans = (np.array([r[k] for r in rows]) for k in (2, 3, 4, 5))
-    correct = adi < CORRECT_FRACTION * d
+    d, adi, mssd, rot, trans = (np.array([r[k] for r in rows]) for k in (2, 3, 4, 5, 6))
+    correct = mssd < CORRECT_FRACTION * d
     routes = {}
     for r in rows:
         routes[r[1]] = routes.get(r[1], 0) + 1
-    return {"n_targets": len(rows), "adi_recall": float(correct.mean()), "routes": routes,
+    return {"n_targets": len(rows), "mssd_recall": float(correct.mean()),
+            "adi_recall": float(np.mean(adi < CORRECT_FRACTION * d)), "routes": routes,
             "recall_by_symmetry": {c: (float(correct[sym == c].mean()), int((sym == c).sum()))
                                    for c in SYMMETRY_CLASSES
                                    if (sym == c).any()},
