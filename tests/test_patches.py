@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import functools
 import time
 
 import numpy as np
@@ -26,6 +27,7 @@ from stablepose.patches import (
 
 CAMERA = Camera.tless_primesense()
 POSES_PER_PART = 2
+_extract = extract_patches
 
 
 def _crop(result, depth, margin: int = 4):
@@ -186,11 +188,45 @@ def test_full_frame_speed(full_frame):
     assert np.median(times) < 0.040, f"median {np.median(times) * 1e3:.1f} ms per 640x480 frame"
 
 
+def _assert_same_patches(a: list, b: list) -> None:
+    assert [p.kind for p in a] == [p.kind for p in b]
+    for p, q in zip(a, b, strict=True):
+        np.testing.assert_array_equal(p.pixels, q.pixels)
+        np.testing.assert_array_equal(p.points, q.points)
+        np.testing.assert_allclose(p.normals, q.normals, rtol=0, atol=1e-6)  # round-off
+        np.testing.assert_allclose(p.rms, q.rms, rtol=1e-6, atol=1e-12)
+
+
+def test_compiled_kernels_give_the_numpy_patches(crops, full_frame):
+    """The numba kernels against the numpy reference: the same patches, pixel for pixel, on
+    every clean and noisy crop (planes, cylinders, small faces) and on a 640x480 frame."""
+    items = [(c["points"], c["valid"]) for c in crops] + [full_frame[:2]]
+    cylinders = 0
+    for points, valid in items:
+        compiled = extract_patches(points, valid)
+        _assert_same_patches(compiled, extract_patches(points, valid, compiled=False))
+        cylinders += sum(p.kind == "cylinder" for p in compiled)
+    assert cylinders >= 10
+
+
+def test_cylinder_triples_are_uniform_and_distinct():
+    from stablepose.patches.organized import _distinct_triples
+
+    t = _distinct_triples(4, 24000, np.random.default_rng(0))
+    assert t.shape == (24000, 3) and t.min() == 0 and t.max() == 3
+    assert np.all((t[:, 0] != t[:, 1]) & (t[:, 0] != t[:, 2]) & (t[:, 1] != t[:, 2]))
+    counts = np.unique(t @ [16, 4, 1], return_counts=True)[1]
+    assert len(counts) == 24 and np.all(np.abs(counts - 1000) < 150)   # 24 ordered triples
+    np.testing.assert_array_equal(t, _distinct_triples(4, 24000, np.random.default_rng(0)))
+
+
 # --- bad input ---------------------------------------------------------------------------
 
-def test_bad_input_gives_empty_result_or_value_error():
+@pytest.mark.parametrize("compiled", [True, False])
+def test_bad_input_gives_empty_result_or_value_error(compiled):
     pts = np.zeros((60, 80, 3))
     pts[..., 2] = 0.5
+    extract_patches = functools.partial(_extract, compiled=compiled)
     assert extract_patches(np.full((60, 80, 3), np.nan)) == []          # all invalid
     assert extract_patches(pts, np.zeros((60, 80), dtype=bool)) == []   # nothing valid
     assert extract_patches(pts[:3, :3]) == []                           # smaller than a cell
@@ -204,7 +240,8 @@ def test_bad_input_gives_empty_result_or_value_error():
         extract_patches(pts, params=PatchParams(cell_size=5, stats_stride=2))
 
 
-def test_nan_points_never_join_a_patch():
+@pytest.mark.parametrize("compiled", [True, False])
+def test_nan_points_never_join_a_patch(compiled):
     """A tilted plane with NaN sprinkled in x, y or z, all marked valid."""
     rows, cols = np.mgrid[0:96, 0:128].astype(np.float64)
     depth = 0.6 + 0.001 * rows
@@ -213,7 +250,7 @@ def test_nan_points_never_join_a_patch():
     rng = np.random.default_rng(0)
     bad = rng.random((96, 128)) < 0.02
     pts[bad, rng.integers(0, 3, int(bad.sum()))] = np.nan
-    patches = extract_patches(pts, np.ones((96, 128), dtype=bool))
+    patches = extract_patches(pts, np.ones((96, 128), dtype=bool), compiled=compiled)
     assert len(patches) == 1 and patches[0].kind == "plane"
     assert np.all(np.isfinite(patches[0].points))
     assert patches[0].size > 0.8 * 96 * 128

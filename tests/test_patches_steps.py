@@ -63,6 +63,41 @@ def test_chained_steps_give_the_patches_of_extract_patches(crop, name):
         np.testing.assert_array_equal(np.flatnonzero(labels.ravel() == k), patch.pixels)
 
 
+@pytest.mark.parametrize("name", ["clean", "noisy"])
+def test_compiled_steps_equal_the_numpy_steps(crop, name):
+    """Cell statistics and pixel labels of the numba kernels against the numpy reference."""
+    points, valid = crop[name]
+    ref = cell_statistics(points, valid, compiled=False)
+    cells = cell_statistics(points, valid)
+    assert cells.size == ref.size
+    for field in ("usable", "planar"):
+        np.testing.assert_array_equal(getattr(cells, field), getattr(ref, field))
+    np.testing.assert_array_equal(cells.count, ref.count)
+    for field in ("s1", "s2", "mean"):
+        np.testing.assert_allclose(getattr(cells, field), getattr(ref, field), rtol=1e-12,
+                                   atol=1e-15)
+    np.testing.assert_allclose(cells.normal, ref.normal, rtol=0, atol=1e-8)
+    np.testing.assert_allclose(cells.mse[cells.usable], ref.mse[ref.usable], rtol=1e-6,
+                               atol=1e-15)
+    assert np.all(np.isinf(cells.mse[~cells.usable]))
+    models = merge_planes(ref, classify_regions(ref, seed_regions(ref, compatible_components(
+        ref), )))
+    labels = assign_pixels(points, valid, ref, models)
+    assert len(np.unique(labels)) > 3
+    np.testing.assert_array_equal(labels, assign_pixels(points, valid, ref, models,
+                                                        compiled=False))
+
+
+def test_lowest_mse_breaks_round_off_ties_by_cell_order(crop):
+    """Noise-free cells fit with MSEs at float64 round-off: the first of them seeds."""
+    cells = cell_statistics(*crop["clean"])
+    cand = np.flatnonzero(cells.usable)[:4]
+    cells.mse[cand] = [3e-17, 1e-17, 2e-17, 5e-17]
+    assert organized._lowest_mse(cells, cand) == 0
+    cells.mse[cand[2]] = -1e-9                              # a real difference still wins
+    assert organized._lowest_mse(cells, cand) == 2
+
+
 def test_cell_statistics_planarity_and_cell_size(crop):
     points, valid = crop["clean"]
     cells = cell_statistics(points, valid)

@@ -223,7 +223,26 @@ class _Cells:
 
 
 def _cell_statistics(p: np.ndarray, valid: np.ndarray, c: int, stride: int,
-                     params: PatchParams) -> _Cells:
+                     params: PatchParams, compiled: bool) -> _Cells:
+    H, W = valid.shape
+    gh, gw = H // c, W // c
+    min_count = max(params.min_valid_fraction * len(range(0, c, stride)) ** 2, 3)
+    if compiled:
+        from stablepose.patches import kernels
+
+        count, s1, s2, usable, mean, normal, mse = kernels.cell_fits(
+            p, valid, c, stride, params.depth_jump, min_count)
+        cells = _Cells(gh, gw, c, count, s1, s2, mean, normal, mse, usable, usable)
+    else:
+        cells = _cell_fits(p, valid, c, stride, min_count, params)
+    bound = params.planar_k * depth_sigma(cells.mean[:, 2], params)
+    cells.planar = cells.usable & (cells.mse <= bound**2)
+    return cells
+
+
+def _cell_fits(p: np.ndarray, valid: np.ndarray, c: int, stride: int, min_count: float,
+               params: PatchParams) -> _Cells:
+    """The numpy reference of :func:`stablepose.patches.kernels.cell_fits` (``planar`` unset)."""
     H, W = valid.shape
     gh, gw = H // c, W // c
     # Depth jumps along each cell's middle row and column, on every pixel.
@@ -244,7 +263,7 @@ def _cell_statistics(p: np.ndarray, valid: np.ndarray, c: int, stride: int,
     count = np.count_nonzero(ok, axis=1).astype(np.float64)
     s1 = np.matmul(np.ones(pix.shape[1]), pts)
     s2 = np.matmul(pts.transpose(0, 2, 1), pts)
-    usable = (count >= max(params.min_valid_fraction * pix.shape[1], 3)) & ~jump
+    usable = (count >= min_count) & ~jump
     usable &= np.isfinite(s1).all(axis=1)
 
     n_cells = gh * gw
@@ -257,8 +276,6 @@ def _cell_statistics(p: np.ndarray, valid: np.ndarray, c: int, stride: int,
         m, vals, nrm = _eig_cells(cells, idx)
         nrm[np.sum(nrm * m, axis=1) > 0] *= -1.0
         mean[idx], normal[idx], mse[idx] = m, nrm, vals[:, 0]
-    bound = params.planar_k * depth_sigma(mean[:, 2], params)
-    cells.planar = usable & (mse <= bound**2)
     return cells
 
 
@@ -366,6 +383,17 @@ def _compatible_components(cells: _Cells, params: PatchParams) -> np.ndarray:
     return comp
 
 
+def _lowest_mse(cells: _Cells, cand: np.ndarray) -> int:
+    """Position in ``cand`` (cell ids) of the cell with the lowest plane-fit MSE.
+
+    MSEs within ``1e-12 z^2`` of the lowest (1 um rms at 1 m, far below any depth noise) tie,
+    and the first such cell wins: on noise-free depth every planar cell's MSE is float64
+    round-off of its sums, and which of those is smallest depends on the summation order.
+    """
+    mse = cells.mse[cand]
+    return int(np.argmax(mse <= mse.min() + 1e-12 * np.max(cells.mean[cand, 2]) ** 2))
+
+
 def _seed_regions(cells: _Cells, comp: np.ndarray, params: PatchParams) -> list[np.ndarray]:
     """Histogram seeding: regions (arrays of cell ids) in the order CAPE would grow them."""
     planar = np.flatnonzero(cells.planar)
@@ -376,7 +404,6 @@ def _seed_regions(cells: _Cells, comp: np.ndarray, params: PatchParams) -> list[
     bins = np.clip(((nxy + 1.0) * 0.5 * nb).astype(np.int64), 0, nb - 1)
     bin_id = bins[:, 0] * nb + bins[:, 1]
     free = np.ones(planar.size, dtype=bool)
-    mse = cells.mse[planar]
     cell_comp = comp[planar]
     regions = []
     while True:
@@ -385,7 +412,7 @@ def _seed_regions(cells: _Cells, comp: np.ndarray, params: PatchParams) -> list[
         if hist[best] < params.min_seed_cells:
             break
         cand = np.flatnonzero(free & (bin_id == best))
-        seed = cand[np.argmin(mse[cand])]
+        seed = cand[_lowest_mse(cells, planar[cand])]
         members = cell_comp == cell_comp[seed]
         free &= ~members
         if members.sum() >= params.min_region_cells:
@@ -435,6 +462,20 @@ def _canonical(direction: np.ndarray) -> np.ndarray:
     return direction if direction[np.argmax(np.abs(direction))] >= 0 else -direction
 
 
+def _distinct_triples(n: int, count: int, rng: np.random.Generator) -> np.ndarray:
+    """``count`` uniform random triples of distinct indices in ``[0, n)``, ``(count, 3)``, n >= 3.
+
+    Triples drawn with replacement, those with a repeat rejected (the distribution of
+    ``rng.choice(n, 3, replace=False)``, at one batched draw instead of one call per triple).
+    """
+    out = np.empty((0, 3), dtype=np.int64)
+    while len(out) < count:
+        t = rng.integers(0, n, size=(2 * count, 3))
+        out = np.concatenate([out, t[(t[:, 0] != t[:, 1]) & (t[:, 0] != t[:, 2])
+                                     & (t[:, 1] != t[:, 2])]])
+    return out[:count]
+
+
 def _fit_cylinder_cells(cells: _Cells, idx: np.ndarray, params: PatchParams,
                         rng: np.random.Generator):
     """CAPE's cell-level cylinder fit. Returns (model dict, inlier cell ids, mse) or None."""
@@ -443,7 +484,7 @@ def _fit_cylinder_cells(cells: _Cells, idx: np.ndarray, params: PatchParams,
     axis = np.linalg.eigh((nrm * w[:, None]).T @ nrm)[1][:, 0]
     e1, e2 = perpendicular_basis(axis)
     uv = np.stack([cen @ e1, cen @ e2], axis=1)
-    tri = np.stack([rng.choice(len(idx), 3, replace=False) for _ in range(params.cylinder_iters)])
+    tri = _distinct_triples(len(idx), params.cylinder_iters, rng)
     centre, radius = _circle_through(uv[tri])
     tol = params.cylinder_k * depth_sigma(float(np.average(cen[:, 2], weights=w)), params)
     resid = np.abs(np.linalg.norm(uv[None] - centre[:, None], axis=2) - radius[:, None])
@@ -453,6 +494,11 @@ def _fit_cylinder_cells(cells: _Cells, idx: np.ndarray, params: PatchParams,
     if support[best] < params.cylinder_min_inliers * w.sum():
         return None
     inl = resid[best] <= tol
+    centre, r = _fit_circle(uv[inl], w[inl])
+    # One local optimisation step (LO-RANSAC): the inliers of the refit circle, refit.
+    inl = np.abs(np.linalg.norm(uv - centre, axis=1) - r) <= tol
+    if w[inl].sum() < params.cylinder_min_inliers * w.sum():
+        return None
     centre, r = _fit_circle(uv[inl], w[inl])
     if not params.min_radius <= r <= params.max_radius:
         return None
@@ -508,7 +554,7 @@ def _split_planes(cells: _Cells, idx: np.ndarray, params: PatchParams) -> list[n
     out = []
     while free.sum() >= params.min_region_cells:
         cand = np.flatnonzero(free)
-        seed = cand[np.argmin(cells.mse[cand])]
+        seed = cand[_lowest_mse(cells, cand)]
         n, m = cells.normal[seed], cells.mean[seed]
         dist = np.abs((cells.mean[cand] - m) @ n)
         tol = params.grow_slope * np.linalg.norm(cells.mean[cand] - m, axis=1) + depth_sigma(
@@ -573,7 +619,7 @@ def _model_distance(kind: str, model: dict, pts: np.ndarray) -> np.ndarray:
 
 
 def _assign_pixels(p: np.ndarray, valid: np.ndarray, cells: _Cells, models: list,
-                   params: PatchParams) -> np.ndarray:
+                   params: PatchParams, compiled: bool) -> np.ndarray:
     """Pixel labels ``(H, W)`` int32 (-1: none): whole interior cells plus refined borders."""
     gh, gw, c = cells.gh, cells.gw, cells.size
     region = np.zeros((len(models), gh, gw), dtype=bool)
@@ -585,11 +631,26 @@ def _assign_pixels(p: np.ndarray, valid: np.ndarray, cells: _Cells, models: list
     cell_label = np.full((gh, gw), -1, dtype=np.int32)
     for k in range(len(models)):
         cell_label[interior[k]] = k
-    labels = np.where(valid.reshape(gh, c, gw, c),
-                      cell_label[:, None, :, None], np.int32(-1))
-
     # Border band: cells next to or on a region's edge that no region holds in its interior.
     near = ndimage.binary_dilation(region, struct)
+    if compiled:
+        from stablepose.patches import kernels
+
+        K = len(models)
+        is_plane = np.array([kind == "plane" for kind, _, _ in models])
+        normal, axis_point, axis_dir = np.zeros((K, 3)), np.zeros((K, 3)), np.zeros((K, 3))
+        offset, radius = np.zeros(K), np.zeros(K)
+        for k, (kind, _, model) in enumerate(models):
+            if kind == "plane":
+                normal[k], offset[k] = model["normal"], model["offset"]
+            else:
+                axis_point[k], axis_dir[k] = model["axis_point"], model["axis_dir"]
+                radius[k] = model["radius"]
+        return kernels.assign_labels(p, valid, c, cell_label, near, is_plane, normal, offset,
+                                     axis_point, axis_dir, radius, params.pixel_k,
+                                     params.sigma_coeff, params.sigma_margin)
+    labels = np.where(valid.reshape(gh, c, gw, c),
+                      cell_label[:, None, :, None], np.int32(-1))
     band = near.any(axis=0) & (cell_label < 0)
     br, bc = np.nonzero(band)
     if br.size == 0:
@@ -667,10 +728,11 @@ def _noise_adapted_cell_size(cells: _Cells, params: PatchParams, max_size: int) 
     return int(min(np.ceil(cells.size * np.sqrt(ratio)), max_size, 20))
 
 
-def _cells_of(p: np.ndarray, valid: np.ndarray, params: PatchParams):
+def _cells_of(p: np.ndarray, valid: np.ndarray, params: PatchParams, compiled: bool):
     """Step 1 with the cell size chosen: (cells, padded points, padded valid), or None.
 
-    None when no valid pixel remains or the image is smaller than one cell.
+    None when no valid pixel remains or the image is smaller than one cell. The kernels of
+    the compiled path take C-ordered points (a crop's view is copied).
     """
     H, W = valid.shape
     c = auto_cell_size(H, W) if params.cell_size is None else params.cell_size
@@ -679,20 +741,21 @@ def _cells_of(p: np.ndarray, valid: np.ndarray, params: PatchParams):
     stride = (2 if c >= 16 else 1) if params.stats_stride is None else params.stats_stride
     if c % stride:
         raise ValueError(f"params.stats_stride: must divide the cell size {c}, found {stride}")
-    p0, valid0 = p, valid
+    p0, valid0 = (np.ascontiguousarray(p), valid) if compiled else (p, valid)
     p, valid = _pad_to_cells(p0, valid0, c)
 
-    cells = _cell_statistics(p, valid, c, stride, params)
+    cells = _cell_statistics(p, valid, c, stride, params, compiled)
     if params.cell_size is None and c < 20:
         bigger = _noise_adapted_cell_size(cells, params, max_size=min(H, W))
         if bigger > c:
             c, stride = bigger, (2 if bigger >= 16 and bigger % 2 == 0 else 1)
             p, valid = _pad_to_cells(p0, valid0, c)
-            cells = _cell_statistics(p, valid, c, stride, params)
+            cells = _cell_statistics(p, valid, c, stride, params, compiled)
     return cells, p, valid
 
 
-def extract_patches(points, valid=None, params: PatchParams | None = None) -> list[Patch]:
+def extract_patches(points, valid=None, params: PatchParams | None = None, *,
+                    compiled: bool = True) -> list[Patch]:
     """Planes and cylinders of an organized point cloud, CAPE-style (see the module docstring).
 
     Args:
@@ -702,6 +765,9 @@ def extract_patches(points, valid=None, params: PatchParams | None = None) -> li
         valid: (H, W) bool, optional; pixels to use (e.g. depth present and inside the object
             mask). Default: every finite point.
         params: :class:`PatchParams`; None for the defaults.
+        compiled: run the per-pixel stages (cell sums, pixel assignment, pixels by patch) as
+            the numba kernels of :mod:`stablepose.patches.kernels`; False runs the pure numpy
+            reference, which gives the same patches.
 
     Returns:
         Patches, largest first (ties broken by first pixel). ``pixels`` are flat indices into
@@ -714,7 +780,7 @@ def extract_patches(points, valid=None, params: PatchParams | None = None) -> li
     params = params or PatchParams()
     p, valid = _check_input(points, valid)
     H, W = valid.shape
-    step = _cells_of(p, valid, params)
+    step = _cells_of(p, valid, params, compiled)
     if step is None:
         return []
     cells, p, valid = step
@@ -723,25 +789,41 @@ def extract_patches(points, valid=None, params: PatchParams | None = None) -> li
     models = _merge_planes(cells, _classify_regions(cells, regions, params), params)
     if not models:
         return []
-    labels = _assign_pixels(p, valid, cells, models, params)[:H, :W].ravel()
+    labels = _assign_pixels(p, valid, cells, models, params, compiled)
+    patches = []
+    for (kind, _, model), (pix, pts) in zip(models, _model_pixels(labels, p, H, W, cells,
+                                                                  models, compiled),
+                                             strict=True):
+        if pix.size < max(params.min_patch_pixels, 6):
+            continue
+        model, normals, rms = _refit(kind, model, pts, params.fit_max_points)
+        patches.append(Patch(kind=kind, pixels=pix, points=pts, normals=normals, rms=rms,
+                             **model))
+    patches.sort(key=lambda q: (-q.size, int(q.pixels[0])))
+    return patches
 
+
+def _model_pixels(labels: np.ndarray, p: np.ndarray, H: int, W: int, cells: _Cells,
+                  models: list, compiled: bool) -> list[tuple[np.ndarray, np.ndarray]]:
+    """Per model: its flat pixel indices (N,) int64 into the ``(H, W)`` image, increasing, and
+    their points (N, 3), from the padded ``labels`` and points ``p``."""
+    if compiled:
+        from stablepose.patches import kernels
+
+        start, pixels, points = kernels.group_pixels(labels, p, H, W, len(models))
+        return [(pixels[a:b], points[a:b]) for a, b in zip(start[:-1], start[1:], strict=True)]
     # A model's pixels lie in its cells or the ring of cells around them (the border band):
     # search only the image rows those cells span.
+    labels = labels[:H, :W].ravel()
     flat = p[:H, :W].reshape(-1, 3)
-    patches = []
-    for k, (kind, idx, model) in enumerate(models):
+    out = []
+    for k, (_, idx, _) in enumerate(models):
         rows = idx // cells.gw
         start = max(int(rows.min()) - 1, 0) * cells.size * W
         stop = min((int(rows.max()) + 2) * cells.size, H) * W
         pix = np.flatnonzero(labels[start:stop] == k) + start
-        if pix.size < max(params.min_patch_pixels, 6):
-            continue
-        pts = np.take(flat, pix, axis=0)  # take is several times faster than flat[pix]
-        model, normals, rms = _refit(kind, model, pts, params.fit_max_points)
-        patches.append(Patch(kind=kind, pixels=pix.astype(np.int64, copy=False), points=pts,
-                             normals=normals, rms=rms, **model))
-    patches.sort(key=lambda q: (-q.size, int(q.pixels[0])))
-    return patches
+        out.append((pix, np.take(flat, pix, axis=0)))  # take: several times faster than [pix]
+    return out
 
 
 # --- The steps one by one (for teaching: chapter 02 shows each) ----------------------------
@@ -755,20 +837,22 @@ major): ``count``, ``s1``, ``s2`` (sums of points and outer products), ``mean``,
 ``usable``, ``planar``; ``size`` is the cell side in pixels."""
 
 
-def cell_statistics(points, valid=None, params: PatchParams | None = None) -> CellStats | None:
+def cell_statistics(points, valid=None, params: PatchParams | None = None, *,
+                    compiled: bool = True) -> CellStats | None:
     """Step 1: the cell grid and its statistics, with the cell size :func:`extract_patches` picks.
 
     Args:
         points: (H, W, 3) organized cloud, metres, as for :func:`extract_patches`.
         valid: (H, W) bool, optional.
         params: :class:`PatchParams`; ``cell_size=None`` adapts the size to the depth noise.
+        compiled: the numba kernel for the cell sums (False: the numpy reference).
 
     Returns:
         A :class:`CellStats` over the image padded to whole cells, or None when no valid pixel
         remains or the image is smaller than one cell.
     """
     params = params or PatchParams()
-    step = _cells_of(*_check_input(points, valid), params)
+    step = _cells_of(*_check_input(points, valid), params, compiled)
     return None if step is None else step[0]
 
 
@@ -796,13 +880,14 @@ def merge_planes(cells: CellStats, models: list, params: PatchParams | None = No
 
 
 def assign_pixels(points, valid, cells: CellStats, models: list,
-                  params: PatchParams | None = None) -> np.ndarray:
+                  params: PatchParams | None = None, *, compiled: bool = True) -> np.ndarray:
     """Step 6: pixel labels ``(H, W)`` int32, index into ``models`` (-1: none).
 
     Args:
         points, valid: the inputs given to :func:`cell_statistics`.
         cells: its result.
         models: from :func:`merge_planes` (or :func:`classify_regions`).
+        compiled: the numba kernel (False: the numpy reference).
     """
     p, v = _check_input(points, valid)
     H, W = v.shape
@@ -810,4 +895,6 @@ def assign_pixels(points, valid, cells: CellStats, models: list,
     if v.shape != (cells.gh * cells.size, cells.gw * cells.size):
         raise ValueError(f"cells: expected a grid over the ({H}, {W}) image, found "
                          f"{cells.gh} x {cells.gw} cells of {cells.size} px")
-    return _assign_pixels(p, v, cells, models, params or PatchParams())[:H, :W]
+    if compiled:
+        p = np.ascontiguousarray(p)
+    return _assign_pixels(p, v, cells, models, params or PatchParams(), compiled)[:H, :W]

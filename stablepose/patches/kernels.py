@@ -1,0 +1,235 @@
+"""Compiled (numba) kernels for the per-pixel stages of :mod:`stablepose.patches.organized`.
+
+Each kernel does in one pass over the image what the numpy path does in several full-image
+array operations: the cell sums and depth-jump test (step 1), the pixel assignment (step 6)
+and the grouping of labelled pixels and their points by patch. They compute the same
+quantities in the same way (the numpy path stays the reference, and the tests hold the two to
+the same labels); only the order of floating-point summation differs. Compiled on first use
+and cached on disk (``cache=True``), so a later process loads them in milliseconds.
+Imported lazily by ``organized``: importing numba costs about half a second.
+"""
+
+from __future__ import annotations
+
+import numba
+import numpy as np
+
+__all__ = ["cell_fits", "assign_labels", "group_pixels"]
+
+_jit = numba.njit(cache=True, nogil=True)
+
+
+@_jit
+def cell_fits(p, valid, c, stride, depth_jump, min_count):
+    """Step 1's statistics and plane fit of every ``c x c`` cell, on pixels ``stride`` apart.
+
+    Args:
+        p: (gh c, gw c, 3) float64 points; valid: (gh c, gw c) bool.
+        c, stride: cell side and statistics stride, pixels; depth_jump: relative jump limit;
+        min_count: valid strided pixels a usable cell needs.
+
+    Returns:
+        ``count`` (C,) float64 valid strided pixels; ``s1`` (C, 3) and ``s2`` (C, 3, 3) their
+        sums of points and outer products; ``usable`` (C,) bool: ``count >= min_count``,
+        finite sums and no jump ``|dz| > depth_jump z`` between neighbours along the cell's
+        middle row or column (every pixel, valid or not); and for usable cells ``mean``
+        (C, 3), ``normal`` (C, 3) towards the camera and ``mse`` (C,) (inf elsewhere), from the
+        same closed form as ``organized._fit_scatters``.
+    """
+    gh, gw = p.shape[0] // c, p.shape[1] // c
+    count = np.zeros(gh * gw)
+    s1 = np.zeros((gh * gw, 3))
+    s2 = np.zeros((gh * gw, 3, 3))
+    usable = np.zeros(gh * gw, dtype=np.bool_)
+    mean = np.zeros((gh * gw, 3))
+    normal = np.zeros((gh * gw, 3))
+    mse = np.full(gh * gw, np.inf)
+    half = c // 2
+    for gi in range(gh):
+        for gj in range(gw):
+            k = gi * gw + gj
+            r0, c0 = gi * c, gj * c
+            n = 0
+            x0 = x1 = x2 = 0.0
+            xx = xy = xz = yy = yz = zz = 0.0
+            for r in range(r0, r0 + c, stride):
+                for q in range(c0, c0 + c, stride):
+                    if valid[r, q]:
+                        x, y, z = p[r, q, 0], p[r, q, 1], p[r, q, 2]
+                        n += 1
+                        x0 += x
+                        x1 += y
+                        x2 += z
+                        xx += x * x
+                        xy += x * y
+                        xz += x * z
+                        yy += y * y
+                        yz += y * z
+                        zz += z * z
+            count[k] = n
+            s1[k, 0], s1[k, 1], s1[k, 2] = x0, x1, x2
+            s2[k, 0, 0], s2[k, 0, 1], s2[k, 0, 2] = xx, xy, xz
+            s2[k, 1, 0], s2[k, 1, 1], s2[k, 1, 2] = xy, yy, yz
+            s2[k, 2, 0], s2[k, 2, 1], s2[k, 2, 2] = xz, yz, zz
+            ok = n >= min_count and np.isfinite(x0) and np.isfinite(x1) and np.isfinite(x2)
+            rm, cm = r0 + half, c0 + half
+            for q in range(c0, c0 + c - 1):     # NaN compares false, as in numpy
+                if abs(p[rm, q + 1, 2] - p[rm, q, 2]) > depth_jump * p[rm, q + 1, 2]:
+                    ok = False
+            for r in range(r0, r0 + c - 1):
+                if abs(p[r + 1, cm, 2] - p[r, cm, 2]) > depth_jump * p[r + 1, cm, 2]:
+                    ok = False
+            usable[k] = ok
+            if ok:
+                m0, m1, m2 = x0 / n, x1 / n, x2 / n
+                low, nx, ny, nz = _smallest_eig(xx / n - m0 * m0, yy / n - m1 * m1,
+                                                zz / n - m2 * m2, xy / n - m0 * m1,
+                                                xz / n - m0 * m2, yz / n - m1 * m2)
+                if nx * m0 + ny * m1 + nz * m2 > 0:
+                    nx, ny, nz = -nx, -ny, -nz
+                mean[k, 0], mean[k, 1], mean[k, 2] = m0, m1, m2
+                normal[k, 0], normal[k, 1], normal[k, 2] = nx, ny, nz
+                mse[k] = max(low, 0.0)
+    return count, s1, s2, usable, mean, normal, mse
+
+
+@_jit
+def _smallest_eig(a00, a11, a22, a01, a02, a12):
+    """``organized._fit_scatters`` for one symmetric 3x3 matrix: its smallest eigenvalue and
+    a unit eigenvector of it (z where all three eigenvalues are equal)."""
+    q = (a00 + a11 + a22) / 3.0
+    b00, b11, b22 = a00 - q, a11 - q, a22 - q
+    p = np.sqrt((b00 * b00 + b11 * b11 + b22 * b22 + 2.0 * (a01 * a01 + a02 * a02 + a12 * a12))
+                / 6.0)
+    det = (b00 * (b11 * b22 - a12 * a12) - a01 * (a01 * b22 - a12 * a02)
+           + a02 * (a01 * a12 - b11 * a02))
+    safe_p = p if p > 0 else 1.0
+    phi = np.arccos(min(max(det / (2.0 * safe_p**3), -1.0), 1.0)) / 3.0
+    low = q + 2.0 * p * np.cos(phi + 2.0 * np.pi / 3.0)
+    c00, c11, c22 = a00 - low, a11 - low, a22 - low
+    # The three cross products of the rows of A - low I; the longest is the eigenvector.
+    best, vx, vy, vz = -1.0, 0.0, 0.0, 1.0
+    for i in range(3):
+        if i == 0:
+            ux, uy, uz = a01 * a12 - a02 * c11, a02 * a01 - c00 * a12, c00 * c11 - a01 * a01
+        elif i == 1:
+            ux, uy, uz = a01 * c22 - a02 * a12, a02 * a02 - c00 * c22, c00 * a12 - a01 * a02
+        else:
+            ux, uy, uz = c11 * c22 - a12 * a12, a12 * a02 - a01 * c22, a01 * a12 - c11 * a02
+        length = np.sqrt(ux * ux + uy * uy + uz * uz)
+        if length > best:
+            best, vx, vy, vz = length, ux, uy, uz
+    if best > 0:
+        return low, vx / best, vy / best, vz / best
+    return low, 0.0, 0.0, 1.0
+
+
+@_jit
+def assign_labels(p, valid, c, cell_label, near, is_plane, normal, offset, axis_point, axis_dir,
+                  radius, pixel_k, sigma_coeff, sigma_margin):
+    """Step 6's pixel labels ``(gh c, gw c)`` int32 (-1: none).
+
+    Args:
+        p, valid, c: as for :func:`cell_sums`.
+        cell_label: (gh, gw) int32, the model whose interior holds the cell, -1 if none.
+        near: (K, gh, gw) bool, cells on or next to model ``k``'s region.
+        is_plane: (K,) bool; normal (K, 3), offset (K,) for planes; axis_point (K, 3),
+            axis_dir (K, 3), radius (K,) for cylinders (rows of the other kind unused).
+        pixel_k, sigma_coeff, sigma_margin: the tolerance ``pixel_k (sigma_coeff z^2 +
+            sigma_margin)``.
+
+    An interior cell's valid pixels take its label. A border-band cell (near a region, held
+    by none) gives each valid pixel the nearest near model within the tolerance (first on
+    ties); other pixels get -1.
+    """
+    gh, gw = cell_label.shape
+    K = near.shape[0]
+    labels = np.full(p.shape[:2], -1, dtype=np.int32)
+    models = np.empty(K, dtype=np.int64)
+    for gi in range(gh):
+        for gj in range(gw):
+            r0, c0 = gi * c, gj * c
+            own = cell_label[gi, gj]
+            if own >= 0:
+                for r in range(r0, r0 + c):
+                    for q in range(c0, c0 + c):
+                        if valid[r, q]:
+                            labels[r, q] = own
+                continue
+            m = 0
+            for k in range(K):
+                if near[k, gi, gj]:
+                    models[m] = k
+                    m += 1
+            if m == 0:
+                continue
+            for r in range(r0, r0 + c):
+                for q in range(c0, c0 + c):
+                    if not valid[r, q]:
+                        continue
+                    x, y, z = p[r, q, 0], p[r, q, 1], p[r, q, 2]
+                    best = pixel_k * (sigma_coeff * z * z + sigma_margin)
+                    label = -1
+                    for i in range(m):
+                        k = models[i]
+                        if is_plane[k]:
+                            d = abs(x * normal[k, 0] + y * normal[k, 1] + z * normal[k, 2]
+                                    - offset[k])
+                        else:
+                            vx, vy, vz = (x - axis_point[k, 0], y - axis_point[k, 1],
+                                          z - axis_point[k, 2])
+                            t = vx * axis_dir[k, 0] + vy * axis_dir[k, 1] + vz * axis_dir[k, 2]
+                            vx -= t * axis_dir[k, 0]
+                            vy -= t * axis_dir[k, 1]
+                            vz -= t * axis_dir[k, 2]
+                            d = abs(np.sqrt(vx * vx + vy * vy + vz * vz) - radius[k])
+                        if d < best:                  # NaN never wins
+                            best = d
+                            label = k
+                    labels[r, q] = label
+    return labels
+
+
+@_jit
+def group_pixels(labels, p, height, width, K):
+    """Pixels and points of each label in the top-left ``(height, width)`` of ``labels``.
+
+    Returns ``start`` (K + 1,) int64, ``pixels`` (N,) int64 flat indices ``row * width + col``
+    in increasing order within each label, and ``points`` (N, 3) float64: label ``k`` owns
+    ``pixels[start[k]:start[k + 1]]``. Counts and write positions are kept per run of equal
+    labels along a row (a per-pixel histogram update serialises on memory).
+    """
+    start = np.zeros(K + 1, dtype=np.int64)
+    for r in range(height):
+        cur, n = -1, 0
+        for q in range(width):
+            k = labels[r, q]
+            if k != cur:
+                if cur >= 0:
+                    start[cur + 1] += n
+                cur, n = k, 0
+            n += 1
+        if cur >= 0:
+            start[cur + 1] += n
+    for k in range(K):
+        start[k + 1] += start[k]
+    fill = start[:K].copy()
+    pixels = np.empty(start[K], dtype=np.int64)
+    points = np.empty((start[K], 3))
+    for r in range(height):
+        cur, i = -1, 0
+        for q in range(width):
+            k = labels[r, q]
+            if k != cur:
+                if cur >= 0:
+                    fill[cur] = i
+                cur = k
+                if k >= 0:
+                    i = fill[k]
+            if k >= 0:
+                pixels[i] = r * width + q
+                points[i, 0], points[i, 1], points[i, 2] = p[r, q, 0], p[r, q, 1], p[r, q, 2]
+                i += 1
+        if cur >= 0:
+            fill[cur] = i
+    return start, pixels, points
