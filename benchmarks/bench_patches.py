@@ -2,7 +2,10 @@
 
 Compares, on 640x480 frames and on object crops cut from them:
 
-- ``ours``: :func:`stablepose.patches.extract_patches` (CAPE-style, organized);
+- ``ours``: :func:`stablepose.patches.extract_patches` (CAPE-style, organized), with its
+  per-pixel stages compiled (numba kernels, the default);
+- ``ours-numpy``: the same with ``compiled=False``, the pure numpy reference; the script
+  checks that both give the same labels on every frame and crop;
 - ``o3d-planar``: Open3D's ``PointCloud.detect_planar_patches`` (robust-statistics planar
   patches; needs normals, so Open3D's ``estimate_normals`` with 30 neighbours is timed with
   it, as a user must run both). A point belongs to the first patch box that contains it;
@@ -14,9 +17,10 @@ Frames: a table plane and three library parts at random poses, rendered by
 four library parts scaled to 12-30 cm side by side on the table. Accuracy:
 ``stablepose.patches.evaluate`` against the rendered surface labels, ground-truth patches of
 at least 3000 px (frames) or 200 px (crops). Each method runs on one thread (OMP, BLAS
-and Open3D's OpenMP pools are set to 1 before any import), a frame's time is the best of
-``--repeat`` runs (as ``timeit`` advises: the minimum is the least disturbed by other
-processes), and every row gives its time as a ratio to ``ours``.
+numba and Open3D's OpenMP pools are set to 1 before any import), the methods run interleaved
+(each frame: one run of every method, ``--repeat`` times), a frame's time is the best of its
+runs (as ``timeit`` advises: the minimum is the least disturbed by other processes), and
+every row gives its time as a ratio to ``ours``.
 
 Run: ``python benchmarks/bench_patches.py [--frames 5] [--repeat 5] [--noise]``
 """
@@ -25,7 +29,7 @@ from __future__ import annotations
 
 import os
 
-for _var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
+for _var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "NUMBA_NUM_THREADS"):
     os.environ[_var] = "1"
 
 import argparse  # noqa: E402
@@ -117,6 +121,10 @@ def run_ours(points, valid):
     return labels_from_patches(extract_patches(points, valid), valid.shape)
 
 
+def run_ours_numpy(points, valid):
+    return labels_from_patches(extract_patches(points, valid, compiled=False), valid.shape)
+
+
 def _cloud(points, valid):
     pcd = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(points[valid]))
     return pcd, np.flatnonzero(valid.ravel())
@@ -156,28 +164,35 @@ def run_o3d_ransac(points, valid, min_points: int = 200, max_planes: int = 12):
     return labels.reshape(valid.shape)
 
 
-METHODS = {"ours": run_ours, "o3d-planar": run_o3d_planar, "o3d-ransac": run_o3d_ransac}
+METHODS = {"ours": run_ours, "ours-numpy": run_ours_numpy, "o3d-planar": run_o3d_planar,
+           "o3d-ransac": run_o3d_ransac}
 
 
 def bench(items, repeat: int, min_gt: int):
-    rows = {}
-    for name, fn in METHODS.items():
-        times, ious, recalls = [], [], []
-        o3d.utility.random.seed(0)
-        for points, valid, gt, _ in items:
-            labels = fn(points, valid)
-            per = []
-            for _ in range(repeat):
+    """Per method: (mean best time per item, mean matched IoU, mean recall); the methods run
+    interleaved on each item. Exits if the compiled and numpy paths label any item apart."""
+    times = {name: [] for name in METHODS}
+    ious = {name: [] for name in METHODS}
+    recalls = {name: [] for name in METHODS}
+    o3d.utility.random.seed(0)
+    for points, valid, gt, _ in items:
+        labels = {name: fn(points, valid) for name, fn in METHODS.items()}
+        if not np.array_equal(labels["ours"], labels["ours-numpy"]):
+            raise SystemExit("the compiled and numpy paths disagree on a frame's labels")
+        best = dict.fromkeys(METHODS, np.inf)
+        for _ in range(repeat):
+            for name, fn in METHODS.items():
                 t0 = time.perf_counter()
                 fn(points, valid)
-                per.append(time.perf_counter() - t0)
-            times.append(min(per))
-            ev = evaluate(labels, np.where(valid, gt, -1), min_gt_pixels=min_gt)
-            ious += [m[2] for m in ev.matches]
-            recalls.append(ev.recall)
-        rows[name] = (float(np.mean(times)), float(np.mean(ious)) if ious else float("nan"),
-                      float(np.nanmean(recalls)))
-    return rows
+                best[name] = min(best[name], time.perf_counter() - t0)
+        for name in METHODS:
+            times[name].append(best[name])
+            ev = evaluate(labels[name], np.where(valid, gt, -1), min_gt_pixels=min_gt)
+            ious[name] += [m[2] for m in ev.matches]
+            recalls[name].append(ev.recall)
+    return {name: (float(np.mean(times[name])),
+                   float(np.mean(ious[name])) if ious[name] else float("nan"),
+                   float(np.nanmean(recalls[name]))) for name in METHODS}
 
 
 def print_table(title: str, rows: dict) -> None:
@@ -198,6 +213,7 @@ def main(argv=None) -> None:
     frames = make_frames(args.frames, args.noise)
     crops = make_crops(frames)
     kind = "sensor noise" if args.noise else "noise-free"
+    run_ours(*frames[0][:2])                   # compiles the kernels (or loads their cache)
     print(f"{args.frames} frames 640x480 and {len(crops)} object crops, {kind}, one thread; "
           f"mean IoU of matched patches (IoU >= 0.5), recall of ground-truth patches")
     print_table("640x480 frames (ground-truth patches >= 3000 px)",
@@ -206,6 +222,7 @@ def main(argv=None) -> None:
                 "(ground-truth patches >= 3000 px)",
                 bench(make_cluttered_frames(args.frames, args.noise), args.repeat, 3000))
     print_table("object crops (ground-truth patches >= 200 px)", bench(crops, args.repeat, 200))
+    print("\nours and ours-numpy gave the same labels on every frame and crop")
 
 
 if __name__ == "__main__":
