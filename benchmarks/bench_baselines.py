@@ -1,6 +1,19 @@
-"""Classical depth-only baselines on synthetic crops of the part library: time and ADI recall.
+"""Classical depth-only baselines on synthetic crops of the part library: time and ADI recall;
+with ``--data``, StablePose + ICP beside them on a data set's test targets.
 
-Run: ``python benchmarks/bench_baselines.py [--n 10] [--parts l_bracket,d_shaft] [--scenes]``.
+Run: ``python benchmarks/bench_baselines.py [--n 10] [--parts l_bracket,d_shaft] [--scenes]``,
+or ``python benchmarks/bench_baselines.py --data data/small [--checkpoint CKPT] [--n 300]``.
+
+``--data``: a seeded ``--n`` of the test split's targets (``experiments.test_targets``), each
+estimated by StablePose + ICP (the checkpoint, default the shipped one, with the kit's ICP
+from its route's and heads' poses: ``experiments.evaluate_run(..., icp=True)``), PPF + ICP and
+FPFH + RANSAC + ICP (``experiments.evaluate_classical``), in this process, one after the
+other on the same targets and detections (ground-truth visible masks), one thread. Times
+include the crop and exclude the peers' per-object training and the first call's loading of
+the compiled patch kernels (done before any timing). The script prints each method's ADI
+recall and time per object, the time as a multiple of StablePose + ICP's, and StablePose +
+ICP's time per stage (crop, patches, groups, network, averaging, ICP; the estimator's own
+timings, from a second pass over the same targets).
 
 Every method runs in this process on the same crops, back-projected from depth with normals
 from the organized cloud, exactly what a depth camera and an instance mask would give:
@@ -18,26 +31,31 @@ training time. Times are wall clock on this machine, so compare methods within o
 
 Methods are a list of ``(name, factory)``: ``factory(part, model_points, model_normals)``
 returns an object with ``.estimate(scene_points, scene_normals) -> BaselineResult``. Adding
-StablePose's inference later is one more entry in ``METHODS``.
+StablePose needs a trained network and organized depth, so it runs in the ``--data`` mode.
 """
 
 from __future__ import annotations
 
-import argparse
-import time
+import os
 
-import numpy as np
-from tqdm import tqdm
+for _var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "NUMBA_NUM_THREADS"):
+    os.environ[_var] = "1"
 
-from stablepose.baselines import model_cloud, render_crop
-from stablepose.baselines.fpfh import FPFHEstimator
-from stablepose.baselines.ppf import PPFEstimator
-from stablepose.camera import depth_to_points, organized_normals
-from stablepose.data.render import SensorModel
-from stablepose.data.scenes import make_scene
-from stablepose.data.shapes import PART_NAMES, make_part
-from stablepose.geometry import make_transform, random_rotation
-from stablepose.metrics import SISO_ADD_THRESHOLD, adi
+import argparse  # noqa: E402
+import time  # noqa: E402
+
+import numpy as np  # noqa: E402
+from tqdm import tqdm  # noqa: E402
+
+from stablepose.baselines import model_cloud, render_crop  # noqa: E402
+from stablepose.baselines.fpfh import FPFHEstimator  # noqa: E402
+from stablepose.baselines.ppf import PPFEstimator  # noqa: E402
+from stablepose.camera import depth_to_points, organized_normals  # noqa: E402
+from stablepose.data.render import SensorModel  # noqa: E402
+from stablepose.data.scenes import make_scene  # noqa: E402
+from stablepose.data.shapes import PART_NAMES, make_part  # noqa: E402
+from stablepose.geometry import make_transform, random_rotation  # noqa: E402
+from stablepose.metrics import SISO_ADD_THRESHOLD, adi  # noqa: E402
 
 METHODS = [
     ("ppf", lambda part, p, n: PPFEstimator(p, n, diameter=part.diameter)),
@@ -134,9 +152,72 @@ def print_table(rows: list[dict]) -> None:
     print(line)
 
 
+SPLIT_METHODS = (("stablepose_icp", "StablePose + ICP"), ("ppf", "PPF + ICP"),
+                 ("fpfh", "FPFH + RANSAC + ICP"))
+
+
+def stage_times(checkpoint, dataset, targets, seed: int) -> dict:
+    """StablePose + ICP's mean seconds per object and stage, from ``PoseEstimate.timings``,
+    on the targets (a frame's targets in one batch, as ``evaluate_run`` runs them)."""
+    from stablepose.experiments import CLASSICAL_POINTS
+    from stablepose.inference import StablePoseEstimator
+
+    estimator = StablePoseEstimator(checkpoint)
+    clouds, stages = {}, {}
+    frames = {}
+    for t in targets:
+        frames.setdefault((t.scene_id, t.im_id), []).append(t)
+    for (scene_id, im_id), group in frames.items():
+        frame = dataset.frame(scene_id, im_id)
+        requests = []
+        for t in group:
+            if t.obj_id not in clouds:
+                clouds[t.obj_id] = model_cloud(dataset.model(t.obj_id), CLASSICAL_POINTS, seed)
+            info = {**dataset.models_info[t.obj_id], "obj_id": t.obj_id}
+            requests.append(dict(depth=frame.depth, camera=frame.camera,
+                                 mask=frame.instances[t.gt_index].mask_visib, object_info=info,
+                                 model_points=clouds[t.obj_id][0],
+                                 model_normals=clouds[t.obj_id][1]))
+        for estimate in estimator.estimate_batch(requests, icp=True):
+            for stage, seconds in estimate.timings.items():
+                stages.setdefault(stage, []).append(seconds)
+    return {stage: float(np.mean(v)) for stage, v in stages.items()}
+
+
+def bench_split(data, checkpoint, n: int, seed: int, progress: bool) -> None:
+    """The ``--data`` mode (see the module docstring)."""
+    import torch
+
+    from stablepose import experiments
+    from stablepose.data.bop import BopDataset
+    from stablepose.patches import extract_patches
+
+    torch.set_num_threads(1)
+    dataset = BopDataset(data, "test")
+    targets = experiments.test_targets(dataset, max_targets=n, seed=seed)
+    extract_patches(np.ones((40, 40, 3)))          # loads (or compiles) the patch kernels
+    rows = {"stablepose_icp": experiments.evaluate_run(
+        checkpoint, dataset, targets, "stablepose_icp", seed, progress, icp=True)}
+    for method in ("ppf", "fpfh"):
+        rows[method] = experiments.evaluate_classical(dataset, method, targets, seed, progress)
+    summary = {name: experiments.summarize(r) for name, r in rows.items()}
+    stages = stage_times(checkpoint, dataset, targets, seed)
+    ours = summary["stablepose_icp"]["seconds"]
+    print(f"{len(targets)} test targets of {data} (seed {seed}), checkpoint {checkpoint}, "
+          f"one thread")
+    print(f"{'method':<22} {'ADI recall':>10} {'s/object':>9} {'time / StablePose+ICP':>22}")
+    for name, label in SPLIT_METHODS:
+        m = summary[name]
+        print(f"{label:<22} {m['adi']:10.3f} {m['seconds']:9.4f} {m['seconds'] / ours:22.2f}")
+    print("StablePose + ICP per stage (s/object, second pass): " + ", ".join(
+        f"{stage} {seconds:.4f}" for stage, seconds in stages.items())
+          + f"; total {sum(stages.values()):.4f}")
+
+
 def main(argv: list[str] | None = None) -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--n", type=int, default=10, help="crops per part")
+    ap.add_argument("--n", type=int, default=10,
+                    help="crops per part (with --data: test targets)")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--parts", default=",".join(PART_NAMES),
                     help="comma-separated part names (default: the whole library)")
@@ -146,9 +227,18 @@ def main(argv: list[str] | None = None) -> None:
                     help="crops from cluttered tabletop scenes instead of isolated parts")
     ap.add_argument("--clean", action="store_true", help="noise-free depth")
     ap.add_argument("--quiet", action="store_true", help="no progress bar")
+    ap.add_argument("--data", help="a data set root: StablePose + ICP and the peers on --n of "
+                                   "its test targets")
+    ap.add_argument("--checkpoint", help="with --data: the network (default: the shipped one)")
     args = ap.parse_args(argv)
     if args.n < 1:
         ap.error(f"--n: expected at least 1 crop per part, found {args.n}")
+    if args.data:
+        from stablepose.demo import DEFAULT_CHECKPOINT
+
+        bench_split(args.data, args.checkpoint or DEFAULT_CHECKPOINT, args.n, args.seed,
+                    not args.quiet)
+        return
     try:
         parts = [make_part(name) for name in args.parts.split(",")]
     except ValueError as err:
