@@ -6,32 +6,15 @@ or ``python benchmarks/bench_baselines.py --data data/small [--checkpoint CKPT] 
 
 ``--data``: a seeded ``--n`` of the test split's targets (``experiments.test_targets``), each
 estimated by StablePose + ICP (the checkpoint, default the shipped one, with the kit's ICP
-from its route's and heads' poses: ``experiments.evaluate_run(..., icp=True)``), PPF + ICP and
-FPFH + RANSAC + ICP (``experiments.evaluate_classical``), in this process, one after the
-other on the same targets and detections (ground-truth visible masks), one thread. Times
-include the crop and exclude the peers' per-object training and the first call's loading of
-the compiled patch kernels (done before any timing). The script prints each method's ADI
-recall and time per object, the time as a multiple of StablePose + ICP's, and StablePose +
-ICP's time per stage (crop, patches, groups, network, averaging, ICP; the estimator's own
-timings, from a second pass over the same targets).
-
-Every method runs in this process on the same crops, back-projected from depth with normals
-from the organized cloud, exactly what a depth camera and an instance mask would give:
-
-- default: each part alone at a random orientation 0.5-0.9 m in front of the T-LESS camera,
-  fully visible (the easy case);
-- ``--scenes``: the visible pixels of the parts in tabletop scenes (``data.scenes``:
-  resting poses, other parts, distractors, occluders), instances at least 10 % visible.
-
-Depth is corrupted by the Kinect-like ``SensorModel`` (``--clean`` skips that). Per part and
-method the
-script prints the ADI recall (ADI < 0.1 x diameter, which handles symmetries: an estimate one
-symmetry away scores ~0; a failed estimate counts as wrong), the mean time per crop, and the
-training time. Times are wall clock on this machine, so compare methods within one run.
-
-Methods are a list of ``(name, factory)``: ``factory(part, model_points, model_normals)``
-returns an object with ``.estimate(scene_points, scene_normals) -> BaselineResult``. Adding
-StablePose needs a trained network and organized depth, so it runs in the ``--data`` mode.
+from its route's and heads' poses, as ``experiments.evaluate_run(..., icp=True)``), PPF + ICP
+and FPFH + RANSAC + ICP (as ``experiments.evaluate_classical``), on the same targets and
+detections (ground-truth visible masks), one thread each; the three take turns frame by frame,
+so that a change of load on the machine falls on all of them. Times include the crop and
+exclude the peers' per-object training and the loading of the compiled patch kernels (done
+before any timing). ADI recall as the experiments count it (ADI < 0.1 d against
+``experiments.MODEL_POINTS`` model points; a failure counts as wrong). The script prints each
+method's recall and time per object, the time as a multiple of StablePose + ICP's, and
+StablePose + ICP's time per stage (crop, patches, groups, network, averaging, ICP).
 """
 
 from __future__ import annotations
@@ -156,62 +139,76 @@ SPLIT_METHODS = (("stablepose_icp", "StablePose + ICP"), ("ppf", "PPF + ICP"),
                  ("fpfh", "FPFH + RANSAC + ICP"))
 
 
-def stage_times(checkpoint, dataset, targets, seed: int) -> dict:
-    """StablePose + ICP's mean seconds per object and stage, from ``PoseEstimate.timings``,
-    on the targets (a frame's targets in one batch, as ``evaluate_run`` runs them)."""
-    from stablepose.experiments import CLASSICAL_POINTS
-    from stablepose.inference import StablePoseEstimator
-
-    estimator = StablePoseEstimator(checkpoint)
-    clouds, stages = {}, {}
-    frames = {}
-    for t in targets:
-        frames.setdefault((t.scene_id, t.im_id), []).append(t)
-    for (scene_id, im_id), group in frames.items():
-        frame = dataset.frame(scene_id, im_id)
-        requests = []
-        for t in group:
-            if t.obj_id not in clouds:
-                clouds[t.obj_id] = model_cloud(dataset.model(t.obj_id), CLASSICAL_POINTS, seed)
-            info = {**dataset.models_info[t.obj_id], "obj_id": t.obj_id}
-            requests.append(dict(depth=frame.depth, camera=frame.camera,
-                                 mask=frame.instances[t.gt_index].mask_visib, object_info=info,
-                                 model_points=clouds[t.obj_id][0],
-                                 model_normals=clouds[t.obj_id][1]))
-        for estimate in estimator.estimate_batch(requests, icp=True):
-            for stage, seconds in estimate.timings.items():
-                stages.setdefault(stage, []).append(seconds)
-    return {stage: float(np.mean(v)) for stage, v in stages.items()}
-
-
 def bench_split(data, checkpoint, n: int, seed: int, progress: bool) -> None:
     """The ``--data`` mode (see the module docstring)."""
+    import cv2
     import torch
 
     from stablepose import experiments
+    from stablepose.baselines import EstimatorCache
     from stablepose.data.bop import BopDataset
+    from stablepose.data.samples import crop_object
+    from stablepose.inference import StablePoseEstimator
     from stablepose.patches import extract_patches
 
     torch.set_num_threads(1)
+    cv2.setNumThreads(1)
     dataset = BopDataset(data, "test")
     targets = experiments.test_targets(dataset, max_targets=n, seed=seed)
+    clouds, eval_points = {}, {}
+    for t in targets:
+        if t.obj_id not in clouds:
+            clouds[t.obj_id] = model_cloud(dataset.model(t.obj_id), experiments.CLASSICAL_POINTS,
+                                           seed=seed)
+            eval_points[t.obj_id] = dataset.model_points(t.obj_id, experiments.MODEL_POINTS, seed)
+    diameter = {obj: float(dataset.models_info[obj]["diameter"]) for obj in clouds}
+    peers = {"ppf": EstimatorCache(lambda obj: PPFEstimator(*clouds[obj],
+                                                            diameter=diameter[obj])),
+             "fpfh": EstimatorCache(lambda obj: FPFHEstimator(*clouds[obj],
+                                                              diameter=diameter[obj]))}
+    stablepose = StablePoseEstimator(checkpoint)
     extract_patches(np.ones((40, 40, 3)))          # loads (or compiles) the patch kernels
-    rows = {"stablepose_icp": experiments.evaluate_run(
-        checkpoint, dataset, targets, "stablepose_icp", seed, progress, icp=True)}
-    for method in ("ppf", "fpfh"):
-        rows[method] = experiments.evaluate_classical(dataset, method, targets, seed, progress)
-    summary = {name: experiments.summarize(r) for name, r in rows.items()}
-    stages = stage_times(checkpoint, dataset, targets, seed)
-    ours = summary["stablepose_icp"]["seconds"]
-    print(f"{len(targets)} test targets of {data} (seed {seed}), checkpoint {checkpoint}, "
-          f"one thread")
+    correct = {name: [] for name, _ in SPLIT_METHODS}
+    seconds = {name: [] for name, _ in SPLIT_METHODS}
+    stages: dict[str, list] = {}
+    frames: dict[tuple[int, int], list] = {}
+    for t in targets:
+        frames.setdefault((t.scene_id, t.im_id), []).append(t)
+    for (scene_id, im_id), group in tqdm(frames.items(), disable=not progress, unit="frame"):
+        frame = dataset.frame(scene_id, im_id)
+        masks = [frame.instances[t.gt_index].mask_visib for t in group]
+
+        def score(name, t, ok, T, spent, frame=frame):
+            error = adi(T, frame.instances[t.gt_index].T_m2c, eval_points[t.obj_id]) if ok else 0
+            correct[name].append(ok and error < SISO_ADD_THRESHOLD * diameter[t.obj_id])
+            seconds[name].append(spent)
+
+        requests = [dict(depth=frame.depth, camera=frame.camera, mask=mask,
+                         object_info={**dataset.models_info[t.obj_id], "obj_id": t.obj_id},
+                         model_points=clouds[t.obj_id][0], model_normals=clouds[t.obj_id][1])
+                    for t, mask in zip(group, masks, strict=True)]
+        for t, estimate in zip(group, stablepose.estimate_batch(requests, icp=True),
+                               strict=True):
+            score("stablepose_icp", t, estimate.ok, estimate.T_m2c, estimate.seconds)
+            for stage, spent in estimate.timings.items():
+                stages.setdefault(stage, []).append(spent)
+        for name, cache in peers.items():   # as experiments.evaluate_classical times them
+            for t, mask in zip(group, masks, strict=True):
+                estimator = cache[t.obj_id]             # trained on first use, not timed
+                start = time.perf_counter()
+                points, normals, valid, _ = crop_object(frame.depth, frame.camera, mask)
+                crop = time.perf_counter() - start
+                result = estimator.estimate(points[valid], normals[valid])
+                score(name, t, result.ok, result.T_m2c, crop + result.seconds)
+    ours = float(np.mean(seconds["stablepose_icp"]))
+    print(f"{len(targets)} test targets of {data} (seed {seed}), checkpoint {checkpoint}; "
+          f"one thread (torch, OpenCV, Open3D, BLAS); the methods take turns frame by frame")
     print(f"{'method':<22} {'ADI recall':>10} {'s/object':>9} {'time / StablePose+ICP':>22}")
     for name, label in SPLIT_METHODS:
-        m = summary[name]
-        print(f"{label:<22} {m['adi']:10.3f} {m['seconds']:9.4f} {m['seconds'] / ours:22.2f}")
-    print("StablePose + ICP per stage (s/object, second pass): " + ", ".join(
-        f"{stage} {seconds:.4f}" for stage, seconds in stages.items())
-          + f"; total {sum(stages.values()):.4f}")
+        t = float(np.mean(seconds[name]))
+        print(f"{label:<22} {np.mean(correct[name]):10.3f} {t:9.4f} {t / ours:22.2f}")
+    print("StablePose + ICP per stage, s/object: " + ", ".join(
+        f"{stage} {np.mean(spent):.4f}" for stage, spent in stages.items()))
 
 
 def main(argv: list[str] | None = None) -> None:
