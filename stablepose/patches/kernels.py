@@ -141,20 +141,27 @@ def assign_labels(p, valid, c, cell_label, near, is_plane, normal, offset, axis_
     An interior cell's valid pixels take its label. A border-band cell (near a region, held
     by none) gives each valid pixel the nearest near model within the tolerance (first on
     ties); other pixels get -1.
+
+    Returns:
+        ``labels`` and ``counts`` (K,) int64, the pixels of each label.
     """
     gh, gw = cell_label.shape
     K = near.shape[0]
     labels = np.full(p.shape[:2], -1, dtype=np.int32)
+    counts = np.zeros(K, dtype=np.int64)
     models = np.empty(K, dtype=np.int64)
     for gi in range(gh):
         for gj in range(gw):
             r0, c0 = gi * c, gj * c
             own = cell_label[gi, gj]
             if own >= 0:
+                n = 0
                 for r in range(r0, r0 + c):
                     for q in range(c0, c0 + c):
                         if valid[r, q]:
                             labels[r, q] = own
+                            n += 1
+                counts[own] += n
                 continue
             m = 0
             for k in range(K):
@@ -187,32 +194,28 @@ def assign_labels(p, valid, c, cell_label, near, is_plane, normal, offset, axis_
                             best = d
                             label = k
                     labels[r, q] = label
-    return labels
+                    if label >= 0:
+                        counts[label] += 1
+    return labels, counts
 
 
 @_jit
-def group_pixels(labels, p, height, width, K):
+def group_pixels(labels, counts, p, height, width):
     """Pixels and points of each label in the top-left ``(height, width)`` of ``labels``.
+
+    Args:
+        labels: (H', W') int32, -1 for none; counts: (K,) int64, the pixels of each label
+            (all inside the top-left ``(height, width)``); p: (H', W', 3) points.
 
     Returns ``start`` (K + 1,) int64, ``pixels`` (N,) int64 flat indices ``row * width + col``
     in increasing order within each label, and ``points`` (N, 3) float64: label ``k`` owns
-    ``pixels[start[k]:start[k + 1]]``. Counts and write positions are kept per run of equal
-    labels along a row (a per-pixel histogram update serialises on memory).
+    ``pixels[start[k]:start[k + 1]]``. Write positions are kept per run of equal labels along
+    a row (a per-pixel update of a table in memory serialises on it).
     """
+    K = counts.shape[0]
     start = np.zeros(K + 1, dtype=np.int64)
-    for r in range(height):
-        cur, n = -1, 0
-        for q in range(width):
-            k = labels[r, q]
-            if k != cur:
-                if cur >= 0:
-                    start[cur + 1] += n
-                cur, n = k, 0
-            n += 1
-        if cur >= 0:
-            start[cur + 1] += n
     for k in range(K):
-        start[k + 1] += start[k]
+        start[k + 1] = start[k] + counts[k]
     fill = start[:K].copy()
     pixels = np.empty(start[K], dtype=np.int64)
     points = np.empty((start[K], 3))

@@ -620,7 +620,8 @@ def _model_distance(kind: str, model: dict, pts: np.ndarray) -> np.ndarray:
 
 def _assign_pixels(p: np.ndarray, valid: np.ndarray, cells: _Cells, models: list,
                    params: PatchParams, compiled: bool) -> np.ndarray:
-    """Pixel labels ``(H, W)`` int32 (-1: none): whole interior cells plus refined borders."""
+    """Pixel labels ``(H, W)`` int32 (-1: none): whole interior cells plus refined borders;
+    with the pixel count of each label when ``compiled`` (else None)."""
     gh, gw, c = cells.gh, cells.gw, cells.size
     region = np.zeros((len(models), gh, gw), dtype=bool)
     for k, (_, idx, _) in enumerate(models):
@@ -654,7 +655,7 @@ def _assign_pixels(p: np.ndarray, valid: np.ndarray, cells: _Cells, models: list
     band = near.any(axis=0) & (cell_label < 0)
     br, bc = np.nonzero(band)
     if br.size == 0:
-        return labels.reshape(valid.shape)
+        return labels.reshape(valid.shape), None
     pts = p.reshape(gh, c, gw, c, 3)[br, :, bc]            # (B, c, c, 3)
     ok = valid.reshape(gh, c, gw, c)[br, :, bc]            # (B, c, c)
     tol = params.pixel_k * depth_sigma(np.where(ok, pts[..., 2], 0.0), params)
@@ -668,7 +669,7 @@ def _assign_pixels(p: np.ndarray, valid: np.ndarray, cells: _Cells, models: list
         best[sel] = np.where(closer, d, best[sel])
         best_label[sel] = np.where(closer, k, best_label[sel])
     labels[br, :, bc] = best_label
-    return labels.reshape(valid.shape)
+    return labels.reshape(valid.shape), None
 
 
 def _refit(kind: str, model: dict, pts: np.ndarray, max_points: int):
@@ -789,11 +790,10 @@ def extract_patches(points, valid=None, params: PatchParams | None = None, *,
     models = _merge_planes(cells, _classify_regions(cells, regions, params), params)
     if not models:
         return []
-    labels = _assign_pixels(p, valid, cells, models, params, compiled)
+    labels, counts = _assign_pixels(p, valid, cells, models, params, compiled)
     patches = []
-    for (kind, _, model), (pix, pts) in zip(models, _model_pixels(labels, p, H, W, cells,
-                                                                  models, compiled),
-                                             strict=True):
+    for (kind, _, model), (pix, pts) in zip(models, _model_pixels(labels, counts, p, H, W, cells,
+                                                                  models), strict=True):
         if pix.size < max(params.min_patch_pixels, 6):
             continue
         model, normals, rms = _refit(kind, model, pts, params.fit_max_points)
@@ -803,14 +803,15 @@ def extract_patches(points, valid=None, params: PatchParams | None = None, *,
     return patches
 
 
-def _model_pixels(labels: np.ndarray, p: np.ndarray, H: int, W: int, cells: _Cells,
-                  models: list, compiled: bool) -> list[tuple[np.ndarray, np.ndarray]]:
+def _model_pixels(labels: np.ndarray, counts: np.ndarray | None, p: np.ndarray, H: int, W: int,
+                  cells: _Cells, models: list) -> list[tuple[np.ndarray, np.ndarray]]:
     """Per model: its flat pixel indices (N,) int64 into the ``(H, W)`` image, increasing, and
-    their points (N, 3), from the padded ``labels`` and points ``p``."""
-    if compiled:
+    their points (N, 3), from the padded ``labels`` and points ``p``; by the compiled kernel
+    when the labels' ``counts`` came with them."""
+    if counts is not None:
         from stablepose.patches import kernels
 
-        start, pixels, points = kernels.group_pixels(labels, p, H, W, len(models))
+        start, pixels, points = kernels.group_pixels(labels, counts, p, H, W)
         return [(pixels[a:b], points[a:b]) for a, b in zip(start[:-1], start[1:], strict=True)]
     # A model's pixels lie in its cells or the ring of cells around them (the border band):
     # search only the image rows those cells span.
@@ -897,4 +898,4 @@ def assign_pixels(points, valid, cells: CellStats, models: list,
                          f"{cells.gh} x {cells.gw} cells of {cells.size} px")
     if compiled:
         p = np.ascontiguousarray(p)
-    return _assign_pixels(p, v, cells, models, params or PatchParams(), compiled)[:H, :W]
+    return _assign_pixels(p, v, cells, models, params or PatchParams(), compiled)[0][:H, :W]
