@@ -80,8 +80,10 @@ def test_compiled_steps_equal_the_numpy_steps(crop, name):
     np.testing.assert_allclose(cells.mse[cells.usable], ref.mse[ref.usable], rtol=1e-6,
                                atol=1e-15)
     assert np.all(np.isinf(cells.mse[~cells.usable]))
-    models = merge_planes(ref, classify_regions(ref, seed_regions(ref, compatible_components(
-        ref), )))
+    comp = compatible_components(ref)
+    assert len(np.unique(comp[ref.planar])) < ref.planar.sum()         # some cells joined
+    np.testing.assert_array_equal(comp, compatible_components(ref, compiled=False))
+    models = merge_planes(ref, classify_regions(ref, seed_regions(ref, comp)))
     labels = assign_pixels(points, valid, ref, models)
     assert len(np.unique(labels)) > 3
     np.testing.assert_array_equal(labels, assign_pixels(points, valid, ref, models,

@@ -14,7 +14,7 @@ from __future__ import annotations
 import numba
 import numpy as np
 
-__all__ = ["cell_fits", "assign_labels", "group_pixels"]
+__all__ = ["cell_fits", "compatible_components", "assign_labels", "group_pixels"]
 
 _jit = numba.njit(cache=True, nogil=True)
 
@@ -236,3 +236,51 @@ def group_pixels(labels, counts, p, height, width):
         if cur >= 0:
             fill[cur] = i
     return start, pixels, points
+
+
+@_jit
+def compatible_components(planar, normal, mean, gh, gw, grow_cos, grow_slope, sigma_coeff,
+                          sigma_margin):
+    """Step 3's components ``(gh * gw,)`` int64: planar cells joined by compatible
+    4-neighbour links (the test of ``organized._compatible_components``), numbered by their
+    first cell in raster order, then every other cell a singleton, in raster order."""
+    n = gh * gw
+    parent = np.arange(n)
+    for a in range(n):
+        if not planar[a]:
+            continue
+        for b in (a + 1, a + gw):
+            if (b == a + 1 and (a + 1) % gw == 0) or b >= n or not planar[b]:
+                continue
+            d0, d1, d2 = mean[b, 0] - mean[a, 0], mean[b, 1] - mean[a, 1], mean[b, 2] - mean[a, 2]
+            z = 0.5 * (mean[a, 2] + mean[b, 2])
+            tol = grow_slope * np.sqrt(d0 * d0 + d1 * d1 + d2 * d2) + (sigma_coeff * (z * z)
+                                                                       + sigma_margin)
+            cos = (normal[a, 0] * normal[b, 0] + normal[a, 1] * normal[b, 1]
+                   + normal[a, 2] * normal[b, 2])
+            da = abs(normal[a, 0] * d0 + normal[a, 1] * d1 + normal[a, 2] * d2)
+            db = abs(normal[b, 0] * d0 + normal[b, 1] * d1 + normal[b, 2] * d2)
+            if cos >= grow_cos and da <= tol and db <= tol:
+                ra, rb = a, b
+                while parent[ra] != ra:
+                    ra = parent[ra]
+                while parent[rb] != rb:
+                    rb = parent[rb]
+                if ra != rb:
+                    parent[max(ra, rb)] = min(ra, rb)    # a root is its component's first cell
+    comp = np.full(n, -1, dtype=np.int64)
+    count = 0
+    for a in range(n):
+        if planar[a]:
+            r = a
+            while parent[r] != r:
+                r = parent[r]
+            if comp[r] < 0:
+                comp[r] = count
+                count += 1
+            comp[a] = comp[r]
+    for a in range(n):
+        if not planar[a]:
+            comp[a] = count
+            count += 1
+    return comp

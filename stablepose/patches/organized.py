@@ -351,11 +351,17 @@ def _fit_scatters(cov: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return np.stack([low, 3.0 * q - high - low, high], axis=1), normal
 
 
-def _compatible_components(cells: _Cells, params: PatchParams) -> np.ndarray:
+def _compatible_components(cells: _Cells, params: PatchParams, compiled: bool) -> np.ndarray:
     """Connected components ``(C,)`` of planar cells joined by compatible 4-neighbour links.
 
     Non-planar cells get their own singleton component (never used as regions).
     """
+    if compiled:
+        from stablepose.patches import kernels
+
+        return kernels.compatible_components(cells.planar, cells.normal, cells.mean, cells.gh,
+                                             cells.gw, params.grow_cos, params.grow_slope,
+                                             params.sigma_coeff, params.sigma_margin)
     gh, gw = cells.gh, cells.gw
     ids = np.arange(gh * gw).reshape(gh, gw)
     a = np.concatenate([ids[:, :-1].ravel(), ids[:-1, :].ravel()])
@@ -785,7 +791,7 @@ def extract_patches(points, valid=None, params: PatchParams | None = None, *,
     if step is None:
         return []
     cells, p, valid = step
-    comp = _compatible_components(cells, params)
+    comp = _compatible_components(cells, params, compiled)
     regions = _seed_regions(cells, comp, params)
     models = _merge_planes(cells, _classify_regions(cells, regions, params), params)
     if not models:
@@ -857,9 +863,11 @@ def cell_statistics(points, valid=None, params: PatchParams | None = None, *,
     return None if step is None else step[0]
 
 
-def compatible_components(cells: CellStats, params: PatchParams | None = None) -> np.ndarray:
-    """Step 3's graph: component id ``(gh * gw,)`` of every cell (non-planar cells: singletons)."""
-    return _compatible_components(cells, params or PatchParams())
+def compatible_components(cells: CellStats, params: PatchParams | None = None, *,
+                          compiled: bool = True) -> np.ndarray:
+    """Step 3's graph: component id ``(gh * gw,)`` of every cell (non-planar cells: singletons),
+    numbered by first cell in raster order; ``compiled=False``: the numpy reference."""
+    return _compatible_components(cells, params or PatchParams(), compiled)
 
 
 def seed_regions(cells: CellStats, components: np.ndarray,
