@@ -1,43 +1,44 @@
-"""Classical depth-only baselines on synthetic crops of the part library: time and ADI recall.
+"""Classical depth-only baselines on synthetic crops of the part library: time and ADI recall;
+with ``--data``, StablePose + ICP beside them on a data set's test targets.
 
-Run: ``python benchmarks/bench_baselines.py [--n 10] [--parts l_bracket,d_shaft] [--scenes]``.
+Run: ``python benchmarks/bench_baselines.py [--n 10] [--parts l_bracket,d_shaft] [--scenes]``,
+or ``python benchmarks/bench_baselines.py --data data/small [--checkpoint CKPT] [--n 300]``.
 
-Every method runs in this process on the same crops, back-projected from depth with normals
-from the organized cloud, exactly what a depth camera and an instance mask would give:
-
-- default: each part alone at a random orientation 0.5-0.9 m in front of the T-LESS camera,
-  fully visible (the easy case);
-- ``--scenes``: the visible pixels of the parts in tabletop scenes (``data.scenes``:
-  resting poses, other parts, distractors, occluders), instances at least 10 % visible.
-
-Depth is corrupted by the Kinect-like ``SensorModel`` (``--clean`` skips that). Per part and
-method the
-script prints the ADI recall (ADI < 0.1 x diameter, which handles symmetries: an estimate one
-symmetry away scores ~0; a failed estimate counts as wrong), the mean time per crop, and the
-training time. Times are wall clock on this machine, so compare methods within one run.
-
-Methods are a list of ``(name, factory)``: ``factory(part, model_points, model_normals)``
-returns an object with ``.estimate(scene_points, scene_normals) -> BaselineResult``. Adding
-StablePose's inference later is one more entry in ``METHODS``.
+``--data``: a seeded ``--n`` of the test split's targets (``experiments.test_targets``), each
+estimated by StablePose + ICP (the checkpoint, default the shipped one, with the kit's ICP
+from its route's and heads' poses, as ``experiments.evaluate_run(..., icp=True)``), PPF + ICP
+and FPFH + RANSAC + ICP (as ``experiments.evaluate_classical``), on the same targets and
+detections (ground-truth visible masks), one thread each; the three take turns frame by frame,
+so that a change of load on the machine falls on all of them. Times include the crop and
+exclude the peers' per-object training and the loading of the compiled patch kernels (done
+before any timing). ADI recall as the experiments count it (ADI < 0.1 d against
+``experiments.MODEL_POINTS`` model points; a failure counts as wrong). The script prints each
+method's recall and time per object, the time as a multiple of StablePose + ICP's, and
+StablePose + ICP's time per stage (crop, patches, groups, network, averaging, ICP).
 """
 
 from __future__ import annotations
 
-import argparse
-import time
+import os
 
-import numpy as np
-from tqdm import tqdm
+for _var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "NUMBA_NUM_THREADS"):
+    os.environ[_var] = "1"
 
-from stablepose.baselines import model_cloud, render_crop
-from stablepose.baselines.fpfh import FPFHEstimator
-from stablepose.baselines.ppf import PPFEstimator
-from stablepose.camera import depth_to_points, organized_normals
-from stablepose.data.render import SensorModel
-from stablepose.data.scenes import make_scene
-from stablepose.data.shapes import PART_NAMES, make_part
-from stablepose.geometry import make_transform, random_rotation
-from stablepose.metrics import SISO_ADD_THRESHOLD, adi
+import argparse  # noqa: E402
+import time  # noqa: E402
+
+import numpy as np  # noqa: E402
+from tqdm import tqdm  # noqa: E402
+
+from stablepose.baselines import model_cloud, render_crop  # noqa: E402
+from stablepose.baselines.fpfh import FPFHEstimator  # noqa: E402
+from stablepose.baselines.ppf import PPFEstimator  # noqa: E402
+from stablepose.camera import depth_to_points, organized_normals  # noqa: E402
+from stablepose.data.render import SensorModel  # noqa: E402
+from stablepose.data.scenes import make_scene  # noqa: E402
+from stablepose.data.shapes import PART_NAMES, make_part  # noqa: E402
+from stablepose.geometry import make_transform, random_rotation  # noqa: E402
+from stablepose.metrics import SISO_ADD_THRESHOLD, adi  # noqa: E402
 
 METHODS = [
     ("ppf", lambda part, p, n: PPFEstimator(p, n, diameter=part.diameter)),
@@ -134,9 +135,86 @@ def print_table(rows: list[dict]) -> None:
     print(line)
 
 
+SPLIT_METHODS = (("stablepose_icp", "StablePose + ICP"), ("ppf", "PPF + ICP"),
+                 ("fpfh", "FPFH + RANSAC + ICP"))
+
+
+def bench_split(data, checkpoint, n: int, seed: int, progress: bool) -> None:
+    """The ``--data`` mode (see the module docstring)."""
+    import cv2
+    import torch
+
+    from stablepose import experiments
+    from stablepose.baselines import EstimatorCache
+    from stablepose.data.bop import BopDataset
+    from stablepose.data.samples import crop_object
+    from stablepose.inference import StablePoseEstimator
+    from stablepose.patches import extract_patches
+
+    torch.set_num_threads(1)
+    cv2.setNumThreads(1)
+    dataset = BopDataset(data, "test")
+    targets = experiments.test_targets(dataset, max_targets=n, seed=seed)
+    clouds, eval_points = {}, {}
+    for t in targets:
+        if t.obj_id not in clouds:
+            clouds[t.obj_id] = model_cloud(dataset.model(t.obj_id), experiments.CLASSICAL_POINTS,
+                                           seed=seed)
+            eval_points[t.obj_id] = dataset.model_points(t.obj_id, experiments.MODEL_POINTS, seed)
+    diameter = {obj: float(dataset.models_info[obj]["diameter"]) for obj in clouds}
+    peers = {"ppf": EstimatorCache(lambda obj: PPFEstimator(*clouds[obj],
+                                                            diameter=diameter[obj])),
+             "fpfh": EstimatorCache(lambda obj: FPFHEstimator(*clouds[obj],
+                                                              diameter=diameter[obj]))}
+    stablepose = StablePoseEstimator(checkpoint)
+    extract_patches(np.ones((40, 40, 3)))          # loads (or compiles) the patch kernels
+    correct = {name: [] for name, _ in SPLIT_METHODS}
+    seconds = {name: [] for name, _ in SPLIT_METHODS}
+    stages: dict[str, list] = {}
+    frames: dict[tuple[int, int], list] = {}
+    for t in targets:
+        frames.setdefault((t.scene_id, t.im_id), []).append(t)
+    for (scene_id, im_id), group in tqdm(frames.items(), disable=not progress, unit="frame"):
+        frame = dataset.frame(scene_id, im_id)
+        masks = [frame.instances[t.gt_index].mask_visib for t in group]
+
+        def score(name, t, ok, T, spent, frame=frame):
+            error = adi(T, frame.instances[t.gt_index].T_m2c, eval_points[t.obj_id]) if ok else 0
+            correct[name].append(ok and error < SISO_ADD_THRESHOLD * diameter[t.obj_id])
+            seconds[name].append(spent)
+
+        requests = [dict(depth=frame.depth, camera=frame.camera, mask=mask,
+                         object_info={**dataset.models_info[t.obj_id], "obj_id": t.obj_id},
+                         model_points=clouds[t.obj_id][0], model_normals=clouds[t.obj_id][1])
+                    for t, mask in zip(group, masks, strict=True)]
+        for t, estimate in zip(group, stablepose.estimate_batch(requests, icp=True),
+                               strict=True):
+            score("stablepose_icp", t, estimate.ok, estimate.T_m2c, estimate.seconds)
+            for stage, spent in estimate.timings.items():
+                stages.setdefault(stage, []).append(spent)
+        for name, cache in peers.items():   # as experiments.evaluate_classical times them
+            for t, mask in zip(group, masks, strict=True):
+                estimator = cache[t.obj_id]             # trained on first use, not timed
+                start = time.perf_counter()
+                points, normals, valid, _ = crop_object(frame.depth, frame.camera, mask)
+                crop = time.perf_counter() - start
+                result = estimator.estimate(points[valid], normals[valid])
+                score(name, t, result.ok, result.T_m2c, crop + result.seconds)
+    ours = float(np.mean(seconds["stablepose_icp"]))
+    print(f"{len(targets)} test targets of {data} (seed {seed}), checkpoint {checkpoint}; "
+          f"one thread (torch, OpenCV, Open3D, BLAS); the methods take turns frame by frame")
+    print(f"{'method':<22} {'ADI recall':>10} {'s/object':>9} {'time / StablePose+ICP':>22}")
+    for name, label in SPLIT_METHODS:
+        t = float(np.mean(seconds[name]))
+        print(f"{label:<22} {np.mean(correct[name]):10.3f} {t:9.4f} {t / ours:22.2f}")
+    print("StablePose + ICP per stage, s/object: " + ", ".join(
+        f"{stage} {np.mean(spent):.4f}" for stage, spent in stages.items()))
+
+
 def main(argv: list[str] | None = None) -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--n", type=int, default=10, help="crops per part")
+    ap.add_argument("--n", type=int, default=10,
+                    help="crops per part (with --data: test targets)")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--parts", default=",".join(PART_NAMES),
                     help="comma-separated part names (default: the whole library)")
@@ -146,9 +224,18 @@ def main(argv: list[str] | None = None) -> None:
                     help="crops from cluttered tabletop scenes instead of isolated parts")
     ap.add_argument("--clean", action="store_true", help="noise-free depth")
     ap.add_argument("--quiet", action="store_true", help="no progress bar")
+    ap.add_argument("--data", help="a data set root: StablePose + ICP and the peers on --n of "
+                                   "its test targets")
+    ap.add_argument("--checkpoint", help="with --data: the network (default: the shipped one)")
     args = ap.parse_args(argv)
     if args.n < 1:
         ap.error(f"--n: expected at least 1 crop per part, found {args.n}")
+    if args.data:
+        from stablepose.demo import DEFAULT_CHECKPOINT
+
+        bench_split(args.data, args.checkpoint or DEFAULT_CHECKPOINT, args.n, args.seed,
+                    not args.quiet)
+        return
     try:
         parts = [make_part(name) for name in args.parts.split(",")]
     except ValueError as err:
