@@ -27,6 +27,9 @@ from stablepose.model import (
     PatchBatch,
     StablePoseNet,
     get_profile,
+    matrix_to_quaternion,
+    quaternion_to_matrix,
+    rotation_6d_to_matrix,
 )
 from stablepose.model.pointnet2 import SetAbstraction
 from stablepose.model.relation import RelationNetwork
@@ -413,3 +416,72 @@ def test_relation_network_matches_the_pairwise_definition(channels):
         expected = (torch.stack([relation.mlp(x) for x in pairs]).amax(dim=0) if pairs
                     else torch.zeros(4))
         torch.testing.assert_close(context[b], expected)
+
+
+def test_matrix_to_quaternion_inverts_quaternion_to_matrix_at_every_angle():
+    rng = np.random.default_rng(0)
+    q = rng.normal(size=(500, 4))
+    # Include half turns (w = 0) and near-identity rotations, where one formula alone fails.
+    q[:50, 0] = 0.0
+    q[50:100, 1:] *= 1e-6
+    q = q / np.linalg.norm(q, axis=1, keepdims=True) * np.where(q[:, :1] < 0, -1, 1)
+    q = torch.from_numpy(q)
+    back = matrix_to_quaternion(quaternion_to_matrix(q))
+    # q and -q are one rotation; w >= 0 picks one, except at w = 0 (a half turn).
+    error = torch.minimum((back - q).abs().amax(-1), (back + q).abs().amax(-1))
+    assert error.max() < 1e-12
+    assert (back[50:] - q[50:]).abs().max() < 1e-12 and (back[:, 0] >= 0).all()
+
+
+def test_rotation_6d_gives_rotations_continuous_and_differentiable():
+    rng = np.random.default_rng(1)
+    d6 = torch.from_numpy(rng.normal(size=(64, 6))).requires_grad_()
+    R = rotation_6d_to_matrix(d6)
+    eye = torch.eye(3, dtype=R.dtype).expand_as(R)
+    torch.testing.assert_close(R.transpose(-1, -2) @ R, eye)
+    torch.testing.assert_close(torch.linalg.det(R), torch.ones(64, dtype=R.dtype))
+    # The first two columns of a rotation are its own 6-D code.
+    R0 = torch.from_numpy(np.stack([random_rotation(rng) for _ in range(8)]))
+    code = torch.cat([R0[..., 0], R0[..., 1]], dim=-1)
+    torch.testing.assert_close(rotation_6d_to_matrix(code), R0)
+    assert torch.autograd.gradcheck(lambda x: matrix_to_quaternion(rotation_6d_to_matrix(x)),
+                                    (d6[:4].detach().requires_grad_(),))
+
+
+def test_6d_heads_start_at_the_identity_and_learn(data):
+    batch, targets = data
+    torch.manual_seed(0)
+    net = StablePoseNet(PROFILE, rotation="6d").eval()
+    out = net(batch)
+    identity = torch.tensor([1.0, 0.0, 0.0, 0.0], dtype=out.group_quat.dtype)
+    assert (out.group_quat - identity).abs().max() < 0.05
+    assert (out.object_quat - identity).abs().max() < 0.05
+    net.train()
+    opt = torch.optim.Adam(net.parameters(), lr=3e-3)
+    history = []
+    for _ in range(100):
+        opt.zero_grad()
+        loss, _ = stablepose_loss(net(batch), batch, targets)
+        loss.backward()
+        opt.step()
+        history.append(loss.item())
+    assert history[-1] < history[0] / 5, history[::10]
+    with pytest.raises(ValueError, match="rotation"):
+        StablePoseNet(PROFILE, rotation="euler")
+
+
+def test_coord_scale_is_a_change_of_unit(data):
+    """coord_scale s on metres is the network of radii x s reading coordinates x s."""
+    batch, _ = data
+    torch.manual_seed(0)
+    scaled = StablePoseNet(PROFILE, coord_scale=10.0).eval()
+    plain = StablePoseNet(get_profile("tiny", max_symmetries=3)).eval()
+    for sa, spec in ((plain.encoder.sa1, PROFILE.sa1), (plain.encoder.sa2, PROFILE.sa2)):
+        sa.radii = tuple(10.0 * r for r in spec.radii)
+    plain.load_state_dict(scaled.state_dict())
+    x = batch.object_points[:2] - batch.object_points[:2].mean(dim=1, keepdim=True)
+    torch.testing.assert_close(scaled.encoder(x), plain.encoder(10.0 * x))
+    assert scaled.encoder.sa1.radii == tuple(10.0 * r for r in PROFILE.sa1.radii)
+    assert not torch.allclose(scaled.encoder(x), plain.encoder(x))
+    with pytest.raises(ValueError, match="coord_scale"):
+        StablePoseNet(PROFILE, coord_scale=0.0)

@@ -1,6 +1,7 @@
 """The learning half of StablePose in pure torch: PointNet++, relation network, heads."""
 
 from stablepose.model.network import (
+    ROTATIONS,
     ROUTE_CONTEXT,
     ROUTE_GROUP,
     ROUTE_OBJECT,
@@ -10,13 +11,15 @@ from stablepose.model.network import (
     NetworkOutput,
     PatchBatch,
     StablePoseNet,
+    matrix_to_quaternion,
     quaternion_to_matrix,
+    rotation_6d_to_matrix,
     safe_normalize,
 )
 from stablepose.model.profiles import PROFILES, NetworkProfile, get_profile
 
 __all__ = [
-    "ROUTE_CONTEXT", "ROUTE_GROUP", "ROUTE_OBJECT", "SYM_CONTINUOUS", "SYM_DISCRETE",
+    "ROTATIONS", "ROUTE_CONTEXT", "ROUTE_GROUP", "ROUTE_OBJECT", "SYM_CONTINUOUS", "SYM_DISCRETE",
     "SYM_NONE", "NetworkOutput", "PatchBatch", "StablePoseNet", "quaternion_to_matrix",
-    "safe_normalize", "PROFILES", "NetworkProfile", "get_profile",
+    "matrix_to_quaternion", "rotation_6d_to_matrix", "safe_normalize", "PROFILES", "NetworkProfile", "get_profile",
 ]

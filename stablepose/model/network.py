@@ -39,6 +39,7 @@ metres, model-to-camera.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, fields
 
 import torch
@@ -51,7 +52,8 @@ from stablepose.model.relation import RelationNetwork
 __all__ = [
     "SYM_NONE", "SYM_DISCRETE", "SYM_CONTINUOUS",
     "ROUTE_GROUP", "ROUTE_CONTEXT", "ROUTE_OBJECT",
-    "safe_normalize", "quaternion_to_matrix",
+    "ROTATIONS", "safe_normalize", "quaternion_to_matrix", "matrix_to_quaternion",
+    "rotation_6d_to_matrix",
     "PatchBatch", "NetworkOutput", "PointNet2Encoder", "StablePoseNet",
 ]
 
@@ -61,6 +63,12 @@ SYM_NONE, SYM_DISCRETE, SYM_CONTINUOUS = 0, 1, 2
 ROUTE_GROUP, ROUTE_CONTEXT, ROUTE_OBJECT = 0, 1, 2
 """Which prediction is the object's pose: its stable groups, the context fallback (no stable
 group), or the object fallback (fewer than 3 patches; see ``PatchBatch.route``)."""
+
+
+ROTATIONS = ("quat", "6d")
+"""How a pose head parameterises its rotations (``StablePoseNet(rotation=...)``): a unit
+quaternion, the paper's; or the continuous 6-D representation of Zhou et al. (2019), two
+3-vectors made orthonormal by Gram-Schmidt (the kit's option)."""
 
 
 def safe_normalize(v: torch.Tensor, eps: float = 1e-8) -> torch.Tensor:
@@ -84,6 +92,45 @@ def quaternion_to_matrix(q: torch.Tensor) -> torch.Tensor:
         2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y),
     ], dim=-1)
     return R.reshape(*q.shape[:-1], 3, 3)
+
+
+def rotation_6d_to_matrix(d6: torch.Tensor) -> torch.Tensor:
+    """Rotation matrices ``(..., 3, 3)`` from 6-D vectors ``(..., 6)`` (Zhou et al., CVPR 2019).
+
+    The first three numbers give the first column (normalised), the last three the second
+    (Gram-Schmidt against the first), their cross product the third. Unlike a quaternion
+    (``q`` and ``-q`` are one rotation, so no continuous map covers every rotation once),
+    this map is continuous from the rotations' side: a network can regress every rotation
+    without a cut.
+    """
+    a1, a2 = d6[..., :3], d6[..., 3:]
+    b1 = safe_normalize(a1)
+    b2 = safe_normalize(a2 - (b1 * a2).sum(-1, keepdim=True) * b1)
+    return torch.stack([b1, b2, torch.linalg.cross(b1, b2)], dim=-1)
+
+
+def matrix_to_quaternion(R: torch.Tensor) -> torch.Tensor:
+    """Unit quaternions ``(..., 4)`` ``(w, x, y, z)``, ``w >= 0``, from rotations ``(..., 3, 3)``.
+
+    Shepperd's method: of the four candidate formulas it takes, per rotation, the one whose
+    square root argument is largest (at least 1), so the value and its gradient stay finite
+    for every angle. The inverse of :func:`quaternion_to_matrix` for unit quaternions.
+    """
+    m = R
+    tr = m[..., 0, 0] + m[..., 1, 1] + m[..., 2, 2]
+    # 4 q_i^2 for i = w, x, y, z; each candidate row is q scaled by 4 q_i.
+    sq = torch.stack([1 + tr, 1 + 2 * m[..., 0, 0] - tr, 1 + 2 * m[..., 1, 1] - tr,
+                      1 + 2 * m[..., 2, 2] - tr], dim=-1)
+    a, b, c = m[..., 2, 1] - m[..., 1, 2], m[..., 0, 2] - m[..., 2, 0], m[..., 1, 0] - m[..., 0, 1]
+    d, e, f = m[..., 1, 0] + m[..., 0, 1], m[..., 0, 2] + m[..., 2, 0], m[..., 2, 1] + m[..., 1, 2]
+    best = sq.argmax(dim=-1, keepdim=True)                                   # (..., 1)
+    root = torch.sqrt(torch.gather(sq, -1, best).clamp_min(1e-12))           # 2 |q_i|
+    rows = torch.stack([torch.stack([sq[..., 0], a, b, c], -1),
+                        torch.stack([a, sq[..., 1], d, e], -1),
+                        torch.stack([b, d, sq[..., 2], f], -1),
+                        torch.stack([c, e, f, sq[..., 3]], -1)], dim=-2)      # (..., 4, 4)
+    q = torch.gather(rows, -2, best[..., None].expand(*best.shape, 4))[..., 0, :] / root
+    return safe_normalize(q * torch.where(q[..., :1] < 0, -1.0, 1.0))
 
 
 @dataclass
@@ -225,21 +272,33 @@ class NetworkOutput:
 
 
 class PointNet2Encoder(nn.Module):
-    """Point MLP, two multi-scale set abstractions, group-all: (B, n, 3) -> (B, F)."""
+    """Point MLP, two multi-scale set abstractions, group-all: (B, n, 3) -> (B, F).
 
-    def __init__(self, profile: NetworkProfile):
+    ``coord_scale`` multiplies the coordinates (and the radii with them) before the layers
+    see them: 1 reads metres, as the profiles' radii are written; 10 reads decimetres. The
+    set abstractions and the group-all layer concatenate relative coordinates with features
+    of order 1 (after BatchNorm and ReLU), so in metres the coordinates of parts a few
+    centimetres across enter their first layer about 100 times weaker than the features.
+    """
+
+    def __init__(self, profile: NetworkProfile, coord_scale: float = 1.0):
         super().__init__()
+        if not (math.isfinite(coord_scale) and coord_scale > 0):
+            raise ValueError(f"coord_scale: expected a finite number > 0, found {coord_scale}")
+        self.coord_scale = float(coord_scale)
         self.point_mlp = SharedMLP(3, profile.point_mlp)
         s1, s2 = profile.sa1, profile.sa2
-        self.sa1 = SetAbstraction(s1.n_centroids, s1.radii, s1.ks,
+        self.sa1 = SetAbstraction(s1.n_centroids, [r * coord_scale for r in s1.radii], s1.ks,
                                   self.point_mlp.out_channels, s1.mlps)
-        self.sa2 = SetAbstraction(s2.n_centroids, s2.radii, s2.ks, self.sa1.out_channels,
-                                  s2.mlps)
+        self.sa2 = SetAbstraction(s2.n_centroids, [r * coord_scale for r in s2.radii], s2.ks,
+                                  self.sa1.out_channels, s2.mlps)
         self.group_all = GroupAll(self.sa2.out_channels, profile.global_mlp)
         self.out_channels = self.group_all.out_channels
 
     def forward(self, xyz: torch.Tensor) -> torch.Tensor:
         """Args: xyz (B, n, 3) metres, centred on the object. Returns (B, F)."""
+        if self.coord_scale != 1.0:
+            xyz = xyz * self.coord_scale
         xyz1, f1 = self.sa1(xyz, self.point_mlp(xyz))
         xyz2, f2 = self.sa2(xyz1, f1)
         return self.group_all(xyz2, f2)
@@ -257,19 +316,35 @@ def _mlp3(in_channels: int, hidden: tuple[int, int], out_channels: int) -> nn.Se
 
 
 class PoseHead(nn.Module):
-    """3-layer MLP -> H hypotheses of (unit quaternion, translation offset)."""
+    """3-layer MLP -> H hypotheses of (unit quaternion, translation offset).
 
-    def __init__(self, in_channels: int, hidden: tuple[int, int], n_hypotheses: int):
+    ``rotation="6d"`` regresses each rotation as a 6-D vector (:func:`rotation_6d_to_matrix`)
+    and returns it as the quaternion of that matrix, so every consumer reads quaternions.
+    """
+
+    def __init__(self, in_channels: int, hidden: tuple[int, int], n_hypotheses: int,
+                 rotation: str = "quat"):
         super().__init__()
+        if rotation not in ROTATIONS:
+            raise ValueError(f"rotation: expected one of {ROTATIONS}, found {rotation!r}")
         self.n_hypotheses = n_hypotheses
-        self.mlp = _mlp3(in_channels, hidden, 7 * n_hypotheses)
-        with torch.no_grad():
-            self.mlp[-1].bias.view(n_hypotheses, 7)[:, 0] = 1.0      # start at w = 1
+        self.rotation = rotation
+        self.width = 7 if rotation == "quat" else 9
+        self.mlp = _mlp3(in_channels, hidden, self.width * n_hypotheses)
+        with torch.no_grad():                                        # start at the identity
+            bias = self.mlp[-1].bias.view(n_hypotheses, self.width)
+            if rotation == "quat":
+                bias[:, 0] = 1.0                                     # w = 1
+            else:
+                bias[:, 0] = bias[:, 4] = 1.0                        # columns e_x, e_y
 
     def forward(self, x: torch.Tensor, center: torch.Tensor):
         """Args: x (..., C); center (..., 3). Returns quat (..., H, 4), t (..., H, 3)."""
-        out = self.mlp(x).view(*x.shape[:-1], self.n_hypotheses, 7)
-        return safe_normalize(out[..., :4]), center[..., None, :] + out[..., 4:]
+        out = self.mlp(x).view(*x.shape[:-1], self.n_hypotheses, self.width)
+        rot, offset = out[..., :-3], out[..., -3:]
+        quat = (safe_normalize(rot) if self.rotation == "quat"
+                else matrix_to_quaternion(rotation_6d_to_matrix(rot)))
+        return quat, center[..., None, :] + offset
 
 
 class AxisHead(nn.Module):
@@ -298,29 +373,34 @@ class StablePoseNet(nn.Module):
             ``False`` is the paper's "without context" ablation: the context is replaced by
             zeros, so those heads see patch features only (the context fallback heads then
             see the object feature only).
+        rotation: ``"quat"`` (the paper) or ``"6d"`` (see :data:`ROTATIONS`), for every
+            pose head.
+        coord_scale: factor on the encoder's input coordinates (see
+            :class:`PointNet2Encoder`); 1 reads metres.
     """
 
     def __init__(self, profile: NetworkProfile | str = "cpu", group_size: int = 3,
-                 use_context: bool = True):
+                 use_context: bool = True, rotation: str = "quat", coord_scale: float = 1.0):
         super().__init__()
         if group_size < 1:
             raise ValueError(f"group_size: expected >= 1, found {group_size}")
         self.profile = get_profile(profile) if isinstance(profile, str) else profile
         self.group_size = int(group_size)
         self.use_context = bool(use_context)
+        self.rotation = rotation
         p = self.profile
-        self.encoder = PointNet2Encoder(p)
+        self.encoder = PointNet2Encoder(p, coord_scale)
         F = self.encoder.out_channels
         self.relation = RelationNetwork(2 * F, p.relation_mlp)
         C = self.relation.out_channels
         H = p.n_hypotheses
         group_in = 2 * F * self.group_size + C
-        self.group_pose = PoseHead(group_in, p.head_hidden, H)
+        self.group_pose = PoseHead(group_in, p.head_hidden, H, rotation)
         self.group_axis = AxisHead(group_in, p.head_hidden)
-        self.patch_pose = PoseHead(2 * F + C, p.head_hidden, H)
-        self.context_pose = PoseHead(F + C, p.head_hidden, H)
+        self.patch_pose = PoseHead(2 * F + C, p.head_hidden, H, rotation)
+        self.context_pose = PoseHead(F + C, p.head_hidden, H, rotation)
         self.context_axis = AxisHead(F + C, p.head_hidden)
-        self.object_pose = PoseHead(F, p.head_hidden, H)
+        self.object_pose = PoseHead(F, p.head_hidden, H, rotation)
         self.object_axis = AxisHead(F, p.head_hidden)
 
     def forward(self, batch: PatchBatch) -> NetworkOutput:
