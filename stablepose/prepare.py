@@ -62,7 +62,7 @@ import torch
 from stablepose.data.bop import atomic_write_bytes, models_digest
 from stablepose.data.samples import ObjectSample, SampleParams, samples_from_frame
 from stablepose.data.trees import resolve_layout
-from stablepose.geometry import matrix_to_quat
+from stablepose.geometry import matrix_to_quat, rotation_about_axis
 from stablepose.groups import STRATEGIES, sample_groups
 from stablepose.losses import PATCH_CYLINDER, PATCH_PLANE, PoseTargets
 from stablepose.model.network import SYM_CONTINUOUS, SYM_DISCRETE, SYM_NONE, PatchBatch
@@ -71,7 +71,7 @@ from stablepose.patches import PatchParams, extract_patches
 
 __all__ = ["CACHE_VERSION", "POOL_FACTOR", "PrepareSettings", "SampleLabels", "SampleRecord",
            "PreparedSample", "sample_rng", "record_from_sample", "prepare_sample",
-           "prepare_dataset", "PreparedDataset", "collate"]
+           "prepare_dataset", "PreparedDataset", "rotate_about_view_ray", "collate"]
 
 #: Bumped whenever what a record holds or how it is computed changes.
 CACHE_VERSION = 3  # 2: records carry axis_flip; 3: and group_weights (k < 3: every group)
@@ -497,13 +497,17 @@ class PreparedDataset(torch.utils.data.Dataset):
         keep_records: keep the records in memory after their first read; False re-reads
             the file for every item (the earlier path, kept for ``benchmarks/bench_train.py``
             until the ratio is recorded).
+        rotate: turn every item about its view ray by a random angle, uniform in
+            ``[0, 2 pi)``, drawn from the item's generator after its points
+            (:func:`rotate_about_view_ray`; ``TrainConfig.augment_rotation``).
     """
 
     def __init__(self, root, profile: NetworkProfile | str, seed: int = 0, keys=None,
-                 keep_records: bool = True):
+                 keep_records: bool = True, rotate: bool = False):
         self.root = Path(root)
         self.profile = _as_profile(profile)
         self.seed = int(seed)
+        self.rotate = bool(rotate)
         self.epoch = 0
         self.keys = [tuple(map(int, k)) for k in (self._all_keys() if keys is None else keys)]
         self.keep_records = keep_records
@@ -536,7 +540,37 @@ class PreparedDataset(torch.utils.data.Dataset):
 
     def __getitem__(self, i: int) -> PreparedSample:
         record = self.record(i)
-        return record.resample(self.profile, sample_rng(self.seed, record.ids, self.epoch))
+        rng = sample_rng(self.seed, record.ids, self.epoch)
+        sample = record.resample(self.profile, rng)
+        if self.rotate:
+            sample = rotate_about_view_ray(sample, rng.uniform(0.0, 2.0 * np.pi))
+        return sample
+
+
+def rotate_about_view_ray(sample: PreparedSample, angle: float) -> PreparedSample:
+    """The sample turned by ``angle`` radians about the camera ray through its object points'
+    mean: points, patch fits and ground-truth pose together (an augmentation, the kit's).
+
+    A turn about that ray is, to first order, what the camera sees of the same object rolled
+    about its line of sight (the silhouette turns in the image); the crop's points, the
+    patch geometry of the losses and the pose stay consistent, so every loss is the same
+    function of the turned prediction. Model-frame data (model points, symmetries, the
+    continuous axis) do not change.
+    """
+    centre = sample.object_points.astype(np.float64).mean(axis=0)
+    ray = centre / np.linalg.norm(centre)
+    R = rotation_about_axis(ray, angle)
+
+    def turn(points):                       # about the ray through the centre, float32 kept
+        return ((points.astype(np.float64) - centre) @ R.T + centre).astype(points.dtype)
+
+    T = np.eye(4)
+    T[:3, :3] = R
+    T[:3, 3] = centre - R @ centre
+    return replace(sample, patch_points=turn(sample.patch_points),
+                   loss_points=turn(sample.loss_points), object_points=turn(sample.object_points),
+                   patch_point=turn(sample.patch_point), patch_dir=sample.patch_dir @ R.T,
+                   T_m2c=T @ sample.T_m2c)
 
 
 def collate(samples: list[PreparedSample]) -> tuple[PatchBatch, PoseTargets]:

@@ -52,7 +52,7 @@ from stablepose.checks import integer, refuse_foreign_folder
 from stablepose.data.bop import atomic_write_bytes
 from stablepose.data.generate import TRAIN_SPLIT
 from stablepose.losses import BALANCES, dense_point_loss, stablepose_loss
-from stablepose.model.network import StablePoseNet
+from stablepose.model.network import ROTATIONS, StablePoseNet
 from stablepose.model.profiles import PROFILES, get_profile
 from stablepose.prepare import PreparedDataset, PrepareSettings, collate, prepare_dataset
 
@@ -68,6 +68,9 @@ TRAINED_BEFORE_LOSS_OPTIONS = dict(loss_balance="mean", fallbacks_on_all=True,
                                    axis_center_weight=0.0)
 """How runs were trained before their configuration recorded these options (the kit's
 balance then); :func:`load_run` reads a configuration without them so."""
+TRAINED_BEFORE_ROTATION_OPTIONS = dict(rotation="quat", coord_scale=1.0, augment_rotation=False)
+"""How runs were trained before their configuration recorded these options (the paper's
+quaternions, metres, no augmentation): read so by :func:`load_run` and when resuming."""
 METRIC_COLUMNS = ("epoch", "lr", "warmup", "train_loss",
                   *(f"train_{p}" for p in LOSS_PARTS), "val_loss",
                   *(f"val_{p}" for p in LOSS_PARTS), "seconds")
@@ -116,6 +119,14 @@ class TrainConfig:
         split: the dataset split to train on.
         max_symmetries: hypotheses per pose head minus one; None: the profile's, raised to
             the largest discrete symmetry count in the data.
+        rotation: how the pose heads parameterise rotations, ``"quat"`` (the paper's unit
+            quaternion) or ``"6d"`` (the kit's option: Zhou et al. 2019's continuous 6-D
+            representation; see :data:`stablepose.model.network.ROTATIONS`).
+        coord_scale: factor on the encoder's input coordinates and radii (1: metres, as
+            the paper's release; see :class:`stablepose.model.network.PointNet2Encoder`).
+        augment_rotation: turn every training item about its camera ray by a random angle
+            each epoch (the kit's augmentation, :func:`stablepose.prepare.
+            rotate_about_view_ray`); validation items are not turned.
     """
 
     profile: str = "paper"
@@ -143,6 +154,9 @@ class TrainConfig:
     num_threads: int = 1
     split: str = TRAIN_SPLIT
     max_symmetries: int | None = None
+    rotation: str = "quat"
+    coord_scale: float = 1.0
+    augment_rotation: bool = False
 
     def __post_init__(self):
         if self.profile not in PROFILES:
@@ -150,11 +164,16 @@ class TrainConfig:
                              f"{self.profile!r}")
         if self.method not in METHODS:
             raise ValueError(f"method: expected one of {METHODS}, found {self.method!r}")
+        if self.rotation not in ROTATIONS:
+            raise ValueError(f"rotation: expected one of {ROTATIONS}, found {self.rotation!r}")
         if self.symmetric not in ("all", "best"):
             raise ValueError(f"symmetric: expected 'all' or 'best', found {self.symmetric!r}")
         if self.loss_balance not in BALANCES:
             raise ValueError(f"loss_balance: expected one of {BALANCES}, found "
                              f"{self.loss_balance!r}")
+        if not (math.isfinite(self.coord_scale) and self.coord_scale > 0):
+            raise ValueError(f"coord_scale: expected a finite number > 0, found "
+                             f"{self.coord_scale}")
         if not (math.isfinite(self.axis_center_weight) and self.axis_center_weight >= 0):
             raise ValueError(f"axis_center_weight: expected a finite number >= 0, found "
                              f"{self.axis_center_weight}")
@@ -213,7 +232,8 @@ def default_config(profile: str = "tiny", **overrides) -> TrainConfig:
 
 def _build_model(config: TrainConfig) -> StablePoseNet:
     return StablePoseNet(get_profile(config.profile, max_symmetries=config.max_symmetries),
-                         group_size=config.group_size, use_context=config.context)
+                         group_size=config.group_size, use_context=config.context,
+                         rotation=config.rotation, coord_scale=config.coord_scale)
 
 
 #: What ``train(resume=True)`` reads from ``last.pt``.
@@ -255,7 +275,8 @@ def _resumed_config(config: TrainConfig, ckpt: dict, out: Path) -> TrainConfig:
     if config.max_symmetries is None:
         config = replace(config, max_symmetries=ckpt["config"].get("max_symmetries"))
     free = ("epochs", "num_threads")
-    saved = {k: v for k, v in ckpt["config"].items() if k not in free}
+    saved = {k: v for k, v in {**TRAINED_BEFORE_ROTATION_OPTIONS, **ckpt["config"]}.items()
+             if k not in free}
     mine = {k: v for k, v in asdict(config).items() if k not in free}
     if saved != mine:
         diff = {k: (saved.get(k), mine.get(k)) for k in mine if saved.get(k) != mine[k]}
@@ -412,7 +433,8 @@ def train(data_dir, out_dir, config: TrainConfig | None = None, resume: bool = F
         needed = max(everything.record(i).n_poses for i in range(len(everything))) - 1
         config = replace(config, max_symmetries=max(get_profile(config.profile).max_symmetries,
                                                     needed))
-    train_ds = PreparedDataset(root, config.profile, config.seed, train_keys)
+    train_ds = PreparedDataset(root, config.profile, config.seed, train_keys,
+                               rotate=config.augment_rotation)
     val_ds = PreparedDataset(root, config.profile, config.seed, val_keys)
     per_rank = max(1, config.batch_size // world)
 
@@ -558,7 +580,8 @@ def load_run(path, map_location="cpu") -> tuple[StablePoseNet, TrainConfig]:
     ckpt = read_checkpoint(path, map_location=map_location)
     known = {f.name for f in fields(TrainConfig)}
     try:
-        saved = {**TRAINED_BEFORE_LOSS_OPTIONS, **ckpt["config"]}
+        saved = {**TRAINED_BEFORE_LOSS_OPTIONS, **TRAINED_BEFORE_ROTATION_OPTIONS,
+                 **ckpt["config"]}
         config = TrainConfig(**{k: v for k, v in saved.items() if k in known})
         net = _build_model(config)
     except (TypeError, ValueError) as error:

@@ -269,3 +269,42 @@ def test_truncated_record_is_named_and_rebuilt(data_dir, cache):
     assert prepare_dataset(data_dir, TRAIN_SPLIT, SETTINGS) == cache
     assert path.read_bytes() == whole
     assert ds.record(0).ids == ds.keys[0]
+
+
+def test_rotation_augmentation_turns_points_patch_fits_and_pose_together(cache):
+    plain = PreparedDataset(cache, "tiny", seed=0)
+    turned = PreparedDataset(cache, "tiny", seed=0, rotate=True)
+    i = next(i for i in range(len(plain)) if plain[i].n_patches >= 2)
+    a, b = plain[i], turned[i]
+    # The same point draws (the angle is drawn after them), then the turn.
+    assert not np.allclose(a.object_points, b.object_points, atol=1e-4)
+    centre = a.object_points.astype(float).mean(axis=0)
+    assert_close(b.object_points.astype(float).mean(axis=0), centre, atol=1e-6)
+    # One rigid motion for everything: pairwise distances kept, and the pose moves the model
+    # points exactly as the observed points moved.
+    T = b.T_m2c @ np.linalg.inv(a.T_m2c)
+    moved = a.object_points.astype(float) @ T[:3, :3].T + T[:3, 3]
+    assert_close(moved, b.object_points, atol=1e-6)
+    assert_close(a.patch_points.astype(float) @ T[:3, :3].T + T[:3, 3], b.patch_points,
+                 atol=1e-6)
+    assert_close(a.patch_dir @ T[:3, :3].T, b.patch_dir, atol=1e-12)
+    # The turn is about the ray through the centre: the ray's direction is fixed.
+    ray = centre / np.linalg.norm(centre)
+    assert_close(T[:3, :3] @ ray, ray, atol=1e-12)
+    # So the patch losses of the truth are unchanged (each patch stays on its fitted plane).
+    def plane_losses_at_truth(sample):
+        _, targets = collate([sample])
+        R, t = targets.R[:, None], targets.t[:, None]
+        loss = point_to_plane(R, t, R, t, targets.patch_points, targets.patch_point,
+                              targets.patch_dir)[0]
+        return loss[targets.patch_kind[0] == PATCH_PLANE]
+
+    assert len(plane_losses_at_truth(a)) > 0
+    assert_close(plane_losses_at_truth(b), plane_losses_at_truth(a), atol=1e-6)
+    # Deterministic per (seed, sample, epoch), and a new angle every epoch.
+    np.testing.assert_array_equal(PreparedDataset(cache, "tiny", seed=0, rotate=True)[i]
+                                  .object_points, b.object_points)
+    turned.set_epoch(1)
+    plain.set_epoch(1)
+    T1 = turned[i].T_m2c @ np.linalg.inv(plain[i].T_m2c)
+    assert not np.allclose(T1[:3, :3], T[:3, :3], atol=1e-3)
