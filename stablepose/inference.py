@@ -359,8 +359,7 @@ class StablePoseEstimator:
         for b, (index, sample, n_patches, free, timings) in enumerate(waiting):
             timings["network"] = network_seconds
             start = time.perf_counter()
-            estimate = self._pose_from_output(out, batch, b, prepared[b], requests[index],
-                                              n_patches)
+            estimate = self._pose_from_output(out, batch, b, prepared[b], n_patches)
             if free is not None:
                 irrelevant = 1 if sample.symmetry_class == "continuous" else 0
                 estimate.free_dofs, estimate.under_determined = free, free > irrelevant
@@ -372,6 +371,26 @@ class StablePoseEstimator:
             estimate.timings = timings
             results[index] = estimate
         return results
+
+    def estimate_prepared(self, samples: list) -> list[PoseEstimate]:
+        """Poses of prepared samples (:class:`stablepose.prepare.PreparedSample`, e.g. the
+        items of a training cache) with one network pass: the route, group averaging and
+        fallbacks of :meth:`estimate_batch`, from the sample's own patches and groups
+        instead of a fresh extraction (no crop, no ICP, no free-DoF analysis)."""
+        import torch
+
+        from stablepose.prepare import collate
+
+        if not samples:
+            return []
+        batch, _ = collate(samples)
+        slots = self.net.profile.n_hypotheses
+        if int(batch.n_poses.max()) > slots:
+            batch = replace(batch, n_poses=batch.n_poses.clamp(max=slots))
+        with torch.no_grad():
+            out = self.net(batch)
+        return [self._pose_from_output(out, batch, b, s, s.n_patches)
+                for b, s in enumerate(samples)]
 
     def _observe(self, req: dict):
         """The object's crop as an ObjectSample with an unknown (NaN) pose, or (None, why)."""
@@ -401,8 +420,7 @@ class StablePoseEstimator:
             visib_fract=float("nan"))
         return sample, STATUS_OK
 
-    def _pose_from_output(self, out, batch, b: int, prepared, req: dict,
-                          n_patches: int) -> PoseEstimate:
+    def _pose_from_output(self, out, batch, b: int, prepared, n_patches: int) -> PoseEstimate:
         from stablepose.model.network import (
             ROUTE_CONTEXT,
             ROUTE_GROUP,
