@@ -9,6 +9,10 @@ process, interleaved.
   layer applied once per point and then gathered (``SetAbstraction`` docstring), and
   ``losses.axis_rotation_loss`` from three fields per point.
 
+With ``--method pointnet2`` or ``pointnet2_sym`` (the PointNet++ baselines) the kit's path
+also drops the patches before the network (``train.object_only``), which the earlier one
+encoded although the baselines' loss never reads them.
+
 Not in the ratio: the symmetric loss's shortcut for one hypothesis and one truth
 (``losses._symmetric_loss``), which both paths take. Both start from the same weights and
 take the same batches (data loading and collation included in the time, as in ``train``);
@@ -47,6 +51,8 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--data", help="dataset root; default: the tiny preset, generated")
     parser.add_argument("--steps", type=int, default=10, help="steps per path")
     parser.add_argument("--warmup", action="store_true", help="warm-up steps (patch loss only)")
+    parser.add_argument("--method", default="stablepose", choices=training.METHODS,
+                        help="the method trained (default: stablepose)")
     args = parser.parse_args(argv)
     torch.set_num_threads(1)
     torch.set_flush_denormal(True)
@@ -55,7 +61,7 @@ def main(argv: list[str] | None = None) -> None:
         data = args.data or tmp
         if args.data is None:
             generate(tmp, preset="tiny", progress=False)
-        config = training.default_config("cpu")
+        config = training.default_config("cpu", method=args.method)
         root = prepare_dataset(data, config.split, PrepareSettings(
             **config.prepare_settings_kwargs()), progress=False)
         datasets = {name: PreparedDataset(root, config.profile, config.seed,
@@ -67,6 +73,7 @@ def main(argv: list[str] | None = None) -> None:
         torch.manual_seed(config.seed)
         objectives = {"kit": training._Objective(training._build_model(config), config)}
         objectives["earlier"] = copy.deepcopy(objectives["kit"])
+        objectives["earlier"].object_only = False
         for module in objectives["earlier"].modules():
             if isinstance(module, SetAbstraction):
                 module.reference_path = True
@@ -98,7 +105,7 @@ def main(argv: list[str] | None = None) -> None:
                                / abs(step_loss["earlier"]))
     # The first step of each path reads the files and warms the allocator: left out.
     rate = {name: B / float(np.median(s[1:])) for name, s in seconds.items()}
-    print(f"cpu profile, batch {B}, {args.steps} interleaved steps per path "
+    print(f"cpu profile, {args.method}, batch {B}, {args.steps} interleaved steps per path "
           f"({'warm-up' if args.warmup else 'full'} loss), {n} crops, one thread")
     print(f"{'path':<8} {'crops/s':>8}")
     for name, r in rate.items():

@@ -7,6 +7,11 @@ Two measurements behind ``book/training_cpu.md``:
   averaging and fallbacks, on the cached patches and groups). On the crops it was trained
   on against held-out ones, it separates under-fitting (both bad) from over-fitting (the
   training crops good, the others bad).
+* :func:`nearest_view_errors`: what the training views alone say about a held-out view's
+  rotation: the rotation of the training crop whose object cloud is nearest (Chamfer
+  distance, clouds centred), against the truth. A part whose nearest views are often turned
+  half-way round looks alike from those poses in a partial depth view (a near-symmetry the
+  part's declared symmetries do not have): no regressor can read its rotation from the cloud.
 * :func:`probe_object_head`: the encoder and the object head alone (the object cloud to one
   pose, Eq. (1) on asymmetric parts), trained for a few hundred steps on a subset of crops:
   minutes instead of the hours of a ``cpu`` run, to compare options (rotation
@@ -27,7 +32,8 @@ import torch
 from stablepose.checks import integer
 from stablepose.model.network import SYM_CONTINUOUS, SYM_DISCRETE, SYM_NONE
 
-__all__ = ["RecordErrors", "record_errors", "ProbeConfig", "ProbeResult", "probe_object_head"]
+__all__ = ["RecordErrors", "record_errors", "ProbeConfig", "ProbeResult", "probe_object_head",
+           "nearest_view_errors"]
 
 SYMMETRY_NAMES = {SYM_NONE: "none", SYM_DISCRETE: "discrete", SYM_CONTINUOUS: "continuous"}
 
@@ -173,30 +179,12 @@ def probe_object_head(data_dir, config: ProbeConfig = ProbeConfig(), split: str 
     """
     from stablepose.losses import point_to_point
     from stablepose.model.network import StablePoseNet, quaternion_to_matrix
-    from stablepose.prepare import PreparedDataset, PrepareSettings, prepare_dataset
-    from stablepose.train import default_config
+    from stablepose.prepare import PreparedDataset
 
     c = config
-    cpu = default_config("cpu")
-    root = prepare_dataset(data_dir, split, PrepareSettings(**cpu.prepare_settings_kwargs()))
-    everything = PreparedDataset(root, cpu.profile, c.seed)
-    keys = []
-    for i, key in enumerate(everything.keys):
-        record = everything.record(i)
-        if record.obj_id in c.obj_ids:
-            if record.sym_class != SYM_NONE:
-                raise ValueError(f"obj_ids: object {record.obj_id} has a symmetry; the probe's "
-                                 f"loss is Eq. (1) against one truth, so pass asymmetric ones")
-            keys.append(key)
-    if len(keys) < c.n_train + c.n_val or c.n_train < c.batch_size:
-        raise ValueError(f"n_train, n_val: {c.n_train} + {c.n_val} crops asked for (at least "
-                         f"one batch of {c.batch_size} to train), objects {c.obj_ids} have "
-                         f"{len(keys)}")
-    order = np.random.default_rng(c.seed).permutation(len(keys))
-    keys = [keys[i] for i in order]
-    train = PreparedDataset(root, c.profile, c.seed, keys[:c.n_train],
-                            rotate=c.augment_rotation)
-    val = PreparedDataset(root, c.profile, c.seed, keys[c.n_train:c.n_train + c.n_val])
+    root, train_keys, val_keys = _probe_splits(data_dir, c, split)
+    train = PreparedDataset(root, c.profile, c.seed, train_keys, rotate=c.augment_rotation)
+    val = PreparedDataset(root, c.profile, c.seed, val_keys)
     torch.manual_seed(c.seed)
     net = StablePoseNet(c.profile, rotation=c.rotation, coord_scale=c.coord_scale)
     params = [*net.encoder.parameters(), *net.object_pose.parameters()]
@@ -245,3 +233,55 @@ def probe_object_head(data_dir, config: ProbeConfig = ProbeConfig(), split: str 
         epoch += 1
     result.seconds = time.perf_counter() - tic
     return result
+
+
+def _probe_splits(data_dir, c: ProbeConfig, split: str):
+    """The probe's cache, and its training and held-out keys (see :func:`probe_object_head`)."""
+    from stablepose.prepare import PreparedDataset, PrepareSettings, prepare_dataset
+    from stablepose.train import default_config
+
+    cpu = default_config("cpu")
+    root = prepare_dataset(data_dir, split, PrepareSettings(**cpu.prepare_settings_kwargs()))
+    everything = PreparedDataset(root, cpu.profile, c.seed)
+    keys = []
+    for i, key in enumerate(everything.keys):
+        record = everything.record(i)
+        if record.obj_id in c.obj_ids:
+            if record.sym_class != SYM_NONE:
+                raise ValueError(f"obj_ids: object {record.obj_id} has a symmetry; the probe's "
+                                 f"loss is Eq. (1) against one truth, so pass asymmetric ones")
+            keys.append(key)
+    if len(keys) < c.n_train + c.n_val or c.n_train < c.batch_size:
+        raise ValueError(f"n_train, n_val: {c.n_train} + {c.n_val} crops asked for (at least "
+                         f"one batch of {c.batch_size} to train), objects {c.obj_ids} have "
+                         f"{len(keys)}")
+    order = np.random.default_rng(c.seed).permutation(len(keys))
+    keys = [keys[i] for i in order]
+    return root, keys[:c.n_train], keys[c.n_train:c.n_train + c.n_val]
+
+
+def nearest_view_errors(data_dir, config: ProbeConfig = ProbeConfig(),
+                        split: str = "train_synt") -> np.ndarray:
+    """Rotation error (degrees) of each held-out crop of :func:`probe_object_head`'s split
+    when it takes the rotation of its nearest training crop (symmetric Chamfer distance
+    between the object clouds, each centred on its mean; epoch-0 draws). See the module
+    docstring for what it tells."""
+    from stablepose.prepare import PreparedDataset
+
+    c = config
+    root, train_keys, val_keys = _probe_splits(data_dir, c, split)
+
+    def clouds(keys):
+        items = [s for s in PreparedDataset(root, c.profile, c.seed, keys)]
+        points = torch.from_numpy(np.stack([s.object_points for s in items])).double()
+        R = torch.from_numpy(np.stack([s.T_m2c[:3, :3] for s in items]))
+        return points - points.mean(dim=1, keepdim=True), R
+
+    train_points, train_R = clouds(train_keys)
+    val_points, val_R = clouds(val_keys)
+    nearest = []
+    for cloud in val_points:
+        d = torch.cdist(cloud.expand_as(train_points), train_points)          # (n, N, N)
+        chamfer = d.min(dim=-1).values.mean(-1) + d.min(dim=-2).values.mean(-1)
+        nearest.append(int(chamfer.argmin()))
+    return _rotation_deg(train_R[nearest], val_R)

@@ -51,13 +51,13 @@ from torch import distributed as dist
 from stablepose.checks import integer, refuse_foreign_folder
 from stablepose.data.bop import atomic_write_bytes
 from stablepose.data.generate import TRAIN_SPLIT
-from stablepose.losses import BALANCES, dense_point_loss, stablepose_loss
-from stablepose.model.network import ROTATIONS, StablePoseNet
+from stablepose.losses import BALANCES, PoseTargets, dense_point_loss, stablepose_loss
+from stablepose.model.network import ROTATIONS, PatchBatch, StablePoseNet
 from stablepose.model.profiles import PROFILES, get_profile
 from stablepose.prepare import PreparedDataset, PrepareSettings, collate, prepare_dataset
 
 __all__ = ["TrainConfig", "PROFILE_DEFAULTS", "default_config", "train", "load_model", "load_run",
-           "read_checkpoint", "train_step", "LOSS_PARTS", "METRIC_COLUMNS"]
+           "read_checkpoint", "train_step", "object_only", "LOSS_PARTS", "METRIC_COLUMNS"]
 
 LOSS_PARTS = ("group", "patch", "context", "object")
 METHODS = ("stablepose", "pointnet2", "pointnet2_sym")
@@ -308,6 +308,10 @@ class _Objective(torch.nn.Module):
         super().__init__()
         self.net = net
         self.config = config
+        self.object_only = config.method in BASELINES
+        """Drop the patches and groups before the network (:func:`object_only`): the
+        baselines' loss reads the object head alone. False encodes them all the same (the
+        earlier path; ``benchmarks/bench_train.py`` measures both)."""
         if config.method in BASELINES:
             self.used = ("object",)
         else:
@@ -316,6 +320,8 @@ class _Objective(torch.nn.Module):
     def forward(self, batch, targets, warmup: bool):
         """Total loss (the terms the config trains on) and the parts (0-d tensors)."""
         c = self.config
+        if self.object_only:
+            batch, targets = object_only(batch, targets)
         output = self.net(batch)
         if c.method == "pointnet2":
             loss = dense_point_loss(output, batch, targets).mean()
@@ -327,6 +333,24 @@ class _Objective(torch.nn.Module):
             axis_center_weight=c.axis_center_weight, balance=c.loss_balance)
         used = ("patch",) if warmup else self.used
         return sum(parts[p] for p in used), parts
+
+
+def object_only(batch: PatchBatch, targets: PoseTargets) -> tuple[PatchBatch, PoseTargets]:
+    """The batch without its patches and groups (one masked row of each), targets to match.
+
+    What the PointNet++ baselines train on: their loss reads the object head, which sees the
+    object cloud alone (its encoder pass is separate from the patches', BatchNorm included),
+    so its prediction and loss are those of the full batch; the network then encodes no
+    patch. BatchNorm's running statistics come from object clouds alone, as the baselines
+    see at inference (no patches there either).
+    """
+    B, k = batch.batch_size, batch.groups.shape[-1]
+    none = torch.zeros(B, 1, dtype=torch.bool, device=batch.patch_mask.device)
+    batch = replace(batch, patch_points=batch.patch_points[:, :1], patch_mask=none,
+                    groups=batch.groups.new_zeros(B, 1, k), group_mask=none, group_weights=None)
+    targets = replace(targets, **{name: getattr(targets, name)[:, :1] for name in (
+        "patch_points", "patch_kind", "patch_point", "patch_dir", "patch_radius")})
+    return batch, targets
 
 
 class _Mean:

@@ -9,7 +9,7 @@ from stablepose.data.generate import TRAIN_SPLIT
 from stablepose.geometry import rotation_angle
 from stablepose.inference import StablePoseEstimator
 from stablepose.prepare import PreparedDataset, PrepareSettings, prepare_dataset
-from stablepose.recipe import ProbeConfig, probe_object_head, record_errors
+from stablepose.recipe import ProbeConfig, nearest_view_errors, probe_object_head, record_errors
 
 pytestmark = pytest.mark.usefixtures("torch_one_thread")
 
@@ -72,6 +72,8 @@ def test_probe_is_seeded_and_refuses_symmetric_objects(tiny_dataset):
     turned = probe_object_head(tiny_dataset, ProbeConfig(**{**vars(config),
                                                             "augment_rotation": True}))
     assert turned.train_rotation_deg != first.train_rotation_deg
+    nearest = nearest_view_errors(tiny_dataset, config)
+    assert nearest.shape == (2,) and ((nearest >= 0) & (nearest <= 180)).all()
     symmetric = next(k for k in by_class if k != 0)
     with pytest.raises(ValueError, match="asymmetric"):
         probe_object_head(tiny_dataset, ProbeConfig(obj_ids=(by_class[symmetric][0],)))

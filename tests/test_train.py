@@ -320,3 +320,30 @@ def test_rotation_options_train_load_and_resume_older_runs(baseline, data_dir, t
     assert train_module.load_run(run / "last.pt")[1].rotation == "quat"
     train(data_dir, run, default_config("tiny", epochs=2), resume=True, progress=False)
     assert len(_rows(run)) == 2
+
+
+@pytest.mark.parametrize("method", ["pointnet2", "pointnet2_sym"])
+def test_baselines_skip_the_patches_with_the_same_loss_and_gradients(data_dir, method):
+    """The baselines' loss reads the object head alone: dropping the patches before the
+    network (train.object_only) leaves the loss and every gradient as they were."""
+    config = default_config("tiny", method=method, max_symmetries=11)
+    ds = PreparedDataset(_cache(data_dir, config), "tiny")
+    batch, targets = collate([ds[i] for i in range(6)])
+    assert batch.patch_mask.sum() > 6                       # the crops have patches to drop
+    results = {}
+    for skip in (False, True):
+        torch.manual_seed(0)
+        objective = train_module._Objective(train_module._build_model(config), config).train()
+        objective.object_only = skip
+        total, _ = objective(batch, targets, False)
+        total.backward()
+        results[skip] = total.detach(), {n: p.grad for n, p in objective.named_parameters()
+                                         if p.grad is not None}
+    torch.testing.assert_close(results[True][0], results[False][0], rtol=1e-6, atol=0)
+    assert results[True][1].keys() == results[False][1].keys()
+    for name, grad in results[True][1].items():
+        torch.testing.assert_close(grad, results[False][1][name], rtol=1e-5, atol=1e-8,
+                                   msg=name)
+    assert train_module._Objective(train_module._build_model(config), config).object_only
+    stripped, _ = train_module.object_only(batch, targets)
+    assert stripped.patch_points.shape[1] == 1 and not stripped.patch_mask.any()
