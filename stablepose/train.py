@@ -68,7 +68,8 @@ TRAINED_BEFORE_LOSS_OPTIONS = dict(loss_balance="mean", fallbacks_on_all=True,
                                    axis_center_weight=0.0)
 """How runs were trained before their configuration recorded these options (the kit's
 balance then); :func:`load_run` reads a configuration without them so."""
-TRAINED_BEFORE_ROTATION_OPTIONS = dict(rotation="quat", coord_scale=1.0, augment_rotation=False)
+TRAINED_BEFORE_ROTATION_OPTIONS = dict(rotation="quat", coord_scale=1.0, augment_rotation=False,
+                                       obj_ids=None)
 """How runs were trained before their configuration recorded these options (the paper's
 quaternions, metres, no augmentation): read so by :func:`load_run` and when resuming."""
 METRIC_COLUMNS = ("epoch", "lr", "warmup", "train_loss",
@@ -127,6 +128,8 @@ class TrainConfig:
         augment_rotation: turn every training item about its camera ray by a random angle
             each epoch (the kit's augmentation, :func:`stablepose.prepare.
             rotate_about_view_ray`); validation items are not turned.
+        obj_ids: train (and validate) on the crops of these objects only; None: every
+            object (an experiment's option: one part, or the asymmetric ones).
     """
 
     profile: str = "paper"
@@ -157,6 +160,7 @@ class TrainConfig:
     rotation: str = "quat"
     coord_scale: float = 1.0
     augment_rotation: bool = False
+    obj_ids: tuple[int, ...] | None = None
 
     def __post_init__(self):
         if self.profile not in PROFILES:
@@ -171,6 +175,12 @@ class TrainConfig:
         if self.loss_balance not in BALANCES:
             raise ValueError(f"loss_balance: expected one of {BALANCES}, found "
                              f"{self.loss_balance!r}")
+        if self.obj_ids is not None:
+            if isinstance(self.obj_ids, (str, bytes)) or not len(self.obj_ids):
+                raise ValueError(f"obj_ids: expected None or a non-empty list of object ids, "
+                                 f"found {self.obj_ids!r}")
+            object.__setattr__(self, "obj_ids", tuple(integer(i, "obj_ids", 1)
+                                                      for i in self.obj_ids))
         if not (math.isfinite(self.coord_scale) and self.coord_scale > 0):
             raise ValueError(f"coord_scale: expected a finite number > 0, found "
                              f"{self.coord_scale}")
@@ -449,7 +459,10 @@ def train(data_dir, out_dir, config: TrainConfig | None = None, resume: bool = F
     if rank != 0:
         root = prepare_dataset(data_dir, config.split, settings)
     everything = PreparedDataset(root, config.profile, seed=config.seed)
-    train_keys, val_keys = _split_keys(everything.keys, config)
+    keys = everything.keys
+    if config.obj_ids is not None:
+        keys = [k for i, k in enumerate(keys) if everything.record(i).obj_id in config.obj_ids]
+    train_keys, val_keys = _split_keys(keys, config)
     if not train_keys:
         raise ValueError(f"data_dir: no usable training samples in {data_dir} split "
                          f"{config.split!r}")

@@ -347,3 +347,18 @@ def test_baselines_skip_the_patches_with_the_same_loss_and_gradients(data_dir, m
     assert train_module._Objective(train_module._build_model(config), config).object_only
     stripped, _ = train_module.object_only(batch, targets)
     assert stripped.patch_points.shape[1] == 1 and not stripped.patch_mask.any()
+
+
+def test_obj_ids_train_on_those_objects_only(data_dir, tmp_path):
+    config = default_config("tiny", epochs=1)
+    ds = PreparedDataset(_cache(data_dir, config), "tiny")
+    objects = sorted({ds.record(i).obj_id for i in range(len(ds))})
+    chosen = [o for o in objects[:2]]
+    count = sum(ds.record(i).obj_id in chosen for i in range(len(ds)))
+    summary = train(data_dir, tmp_path / "two", default_config("tiny", epochs=1, obj_ids=chosen),
+                    progress=False)
+    assert summary["n_train"] + summary["n_val"] == count < len(ds)
+    assert train_module.load_run(tmp_path / "two")[1].obj_ids == tuple(chosen)
+    for bad in ([], "12", [0]):
+        with pytest.raises(ValueError, match="obj_ids"):
+            default_config("tiny", obj_ids=bad)
