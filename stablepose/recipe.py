@@ -32,7 +32,7 @@ import torch
 from stablepose.checks import integer
 from stablepose.model.network import SYM_CONTINUOUS, SYM_DISCRETE, SYM_NONE
 
-__all__ = ["RecordErrors", "record_errors", "ProbeConfig", "ProbeResult", "probe_object_head",
+__all__ = ["RecordErrors", "record_errors", "run_keys", "ProbeConfig", "ProbeResult", "probe_object_head",
            "nearest_view_errors"]
 
 SYMMETRY_NAMES = {SYM_NONE: "none", SYM_DISCRETE: "discrete", SYM_CONTINUOUS: "continuous"}
@@ -114,6 +114,19 @@ def record_errors(checkpoint, data_dir, split: str, keys=None, batch_size: int =
         raise ValueError(f"keys: no crop to score in {data_dir} split {split!r}")
     columns = list(zip(*rows, strict=True))
     return RecordErrors(*(np.array(c) for c in columns))
+
+
+def run_keys(checkpoint, data_dir) -> tuple[list, list]:
+    """The ``(scene, im, gt)`` crops a run trained on and those it held out for its validation
+    loss: :func:`stablepose.train.train`'s own selection (``obj_ids``, ``max_samples``, the
+    seeded ``val_fraction`` split) of its training split."""
+    from stablepose import train as training
+    from stablepose.prepare import PreparedDataset, PrepareSettings, prepare_dataset
+
+    _, config = training.load_run(checkpoint)
+    root = prepare_dataset(data_dir, config.split,
+                           PrepareSettings(**config.prepare_settings_kwargs()))
+    return training.run_split(PreparedDataset(root, config.profile, config.seed), config)
 
 
 @dataclass(frozen=True)

@@ -57,7 +57,7 @@ from stablepose.model.profiles import PROFILES, get_profile
 from stablepose.prepare import PreparedDataset, PrepareSettings, collate, prepare_dataset
 
 __all__ = ["TrainConfig", "PROFILE_DEFAULTS", "default_config", "train", "load_model", "load_run",
-           "read_checkpoint", "train_step", "object_only", "LOSS_PARTS", "METRIC_COLUMNS"]
+           "read_checkpoint", "train_step", "run_split", "object_only", "LOSS_PARTS", "METRIC_COLUMNS"]
 
 LOSS_PARTS = ("group", "patch", "context", "object")
 METHODS = ("stablepose", "pointnet2", "pointnet2_sym")
@@ -310,6 +310,15 @@ def _split_keys(keys: list, config: TrainConfig) -> tuple[list, list]:
     return sorted(keys[n_val:]), sorted(keys[:n_val])
 
 
+def run_split(everything: PreparedDataset, config: TrainConfig) -> tuple[list, list]:
+    """The training and validation keys of a run: the crops of ``config.obj_ids`` (all when
+    None), then :func:`_split_keys` (seeded shuffle, ``max_samples``, ``val_fraction``)."""
+    keys = everything.keys
+    if config.obj_ids is not None:
+        keys = [k for i, k in enumerate(keys) if everything.record(i).obj_id in config.obj_ids]
+    return _split_keys(keys, config)
+
+
 class _Objective(torch.nn.Module):
     """The network and its loss in one module, so that DistributedDataParallel sees the
     loss tensor as the output (it cannot look inside a NetworkOutput dataclass)."""
@@ -459,10 +468,7 @@ def train(data_dir, out_dir, config: TrainConfig | None = None, resume: bool = F
     if rank != 0:
         root = prepare_dataset(data_dir, config.split, settings)
     everything = PreparedDataset(root, config.profile, seed=config.seed)
-    keys = everything.keys
-    if config.obj_ids is not None:
-        keys = [k for i, k in enumerate(keys) if everything.record(i).obj_id in config.obj_ids]
-    train_keys, val_keys = _split_keys(keys, config)
+    train_keys, val_keys = run_split(everything, config)
     if not train_keys:
         raise ValueError(f"data_dir: no usable training samples in {data_dir} split "
                          f"{config.split!r}")

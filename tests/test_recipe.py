@@ -79,3 +79,15 @@ def test_probe_is_seeded_and_refuses_symmetric_objects(tiny_dataset):
         probe_object_head(tiny_dataset, ProbeConfig(obj_ids=(by_class[symmetric][0],)))
     with pytest.raises(ValueError, match="n_train"):
         probe_object_head(tiny_dataset, ProbeConfig(obj_ids=asymmetric, n_train=1000))
+
+
+def test_run_keys_are_the_crops_the_run_trained_and_validated_on(tiny_run, tiny_dataset):
+    import json
+
+    from stablepose.recipe import run_keys
+
+    train_keys, val_keys = run_keys(tiny_run, tiny_dataset)
+    assert train_keys and val_keys and not set(train_keys) & set(val_keys)
+    config = json.loads((tiny_run / "config.json").read_text())
+    n_val = round(config["val_fraction"] * (len(train_keys) + len(val_keys)))
+    assert len(val_keys) == max(1, n_val)
