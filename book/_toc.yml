@@ -34,5 +34,6 @@ parts:
   - caption: Reference
     chapters:
       - file: reproducing
+      - file: training_cpu
       - file: glossary
       - file: references
