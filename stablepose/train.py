@@ -51,13 +51,13 @@ from torch import distributed as dist
 from stablepose.checks import integer, refuse_foreign_folder
 from stablepose.data.bop import atomic_write_bytes
 from stablepose.data.generate import TRAIN_SPLIT
-from stablepose.losses import BALANCES, dense_point_loss, stablepose_loss
-from stablepose.model.network import StablePoseNet
+from stablepose.losses import BALANCES, PoseTargets, dense_point_loss, stablepose_loss
+from stablepose.model.network import ROTATIONS, PatchBatch, StablePoseNet
 from stablepose.model.profiles import PROFILES, get_profile
 from stablepose.prepare import PreparedDataset, PrepareSettings, collate, prepare_dataset
 
 __all__ = ["TrainConfig", "PROFILE_DEFAULTS", "default_config", "train", "load_model", "load_run",
-           "read_checkpoint", "train_step", "LOSS_PARTS", "METRIC_COLUMNS"]
+           "read_checkpoint", "train_step", "run_split", "object_only", "LOSS_PARTS", "METRIC_COLUMNS"]
 
 LOSS_PARTS = ("group", "patch", "context", "object")
 METHODS = ("stablepose", "pointnet2", "pointnet2_sym")
@@ -68,6 +68,10 @@ TRAINED_BEFORE_LOSS_OPTIONS = dict(loss_balance="mean", fallbacks_on_all=True,
                                    axis_center_weight=0.0)
 """How runs were trained before their configuration recorded these options (the kit's
 balance then); :func:`load_run` reads a configuration without them so."""
+TRAINED_BEFORE_ROTATION_OPTIONS = dict(rotation="quat", coord_scale=1.0, augment_rotation=False,
+                                       obj_ids=None)
+"""How runs were trained before their configuration recorded these options (the paper's
+quaternions, metres, no augmentation): read so by :func:`load_run` and when resuming."""
 METRIC_COLUMNS = ("epoch", "lr", "warmup", "train_loss",
                   *(f"train_{p}" for p in LOSS_PARTS), "val_loss",
                   *(f"val_{p}" for p in LOSS_PARTS), "seconds")
@@ -116,6 +120,16 @@ class TrainConfig:
         split: the dataset split to train on.
         max_symmetries: hypotheses per pose head minus one; None: the profile's, raised to
             the largest discrete symmetry count in the data.
+        rotation: how the pose heads parameterise rotations, ``"quat"`` (the paper's unit
+            quaternion) or ``"6d"`` (the kit's option: Zhou et al. 2019's continuous 6-D
+            representation; see :data:`stablepose.model.network.ROTATIONS`).
+        coord_scale: factor on the encoder's input coordinates and radii (1: metres, as
+            the paper's release; see :class:`stablepose.model.network.PointNet2Encoder`).
+        augment_rotation: turn every training item about its camera ray by a random angle
+            each epoch (the kit's augmentation, :func:`stablepose.prepare.
+            rotate_about_view_ray`); validation items are not turned.
+        obj_ids: train (and validate) on the crops of these objects only; None: every
+            object (an experiment's option: one part, or the asymmetric ones).
     """
 
     profile: str = "paper"
@@ -143,6 +157,10 @@ class TrainConfig:
     num_threads: int = 1
     split: str = TRAIN_SPLIT
     max_symmetries: int | None = None
+    rotation: str = "quat"
+    coord_scale: float = 1.0
+    augment_rotation: bool = False
+    obj_ids: tuple[int, ...] | None = None
 
     def __post_init__(self):
         if self.profile not in PROFILES:
@@ -150,11 +168,22 @@ class TrainConfig:
                              f"{self.profile!r}")
         if self.method not in METHODS:
             raise ValueError(f"method: expected one of {METHODS}, found {self.method!r}")
+        if self.rotation not in ROTATIONS:
+            raise ValueError(f"rotation: expected one of {ROTATIONS}, found {self.rotation!r}")
         if self.symmetric not in ("all", "best"):
             raise ValueError(f"symmetric: expected 'all' or 'best', found {self.symmetric!r}")
         if self.loss_balance not in BALANCES:
             raise ValueError(f"loss_balance: expected one of {BALANCES}, found "
                              f"{self.loss_balance!r}")
+        if self.obj_ids is not None:
+            if isinstance(self.obj_ids, (str, bytes)) or not len(self.obj_ids):
+                raise ValueError(f"obj_ids: expected None or a non-empty list of object ids, "
+                                 f"found {self.obj_ids!r}")
+            object.__setattr__(self, "obj_ids", tuple(integer(i, "obj_ids", 1)
+                                                      for i in self.obj_ids))
+        if not (math.isfinite(self.coord_scale) and self.coord_scale > 0):
+            raise ValueError(f"coord_scale: expected a finite number > 0, found "
+                             f"{self.coord_scale}")
         if not (math.isfinite(self.axis_center_weight) and self.axis_center_weight >= 0):
             raise ValueError(f"axis_center_weight: expected a finite number >= 0, found "
                              f"{self.axis_center_weight}")
@@ -213,7 +242,8 @@ def default_config(profile: str = "tiny", **overrides) -> TrainConfig:
 
 def _build_model(config: TrainConfig) -> StablePoseNet:
     return StablePoseNet(get_profile(config.profile, max_symmetries=config.max_symmetries),
-                         group_size=config.group_size, use_context=config.context)
+                         group_size=config.group_size, use_context=config.context,
+                         rotation=config.rotation, coord_scale=config.coord_scale)
 
 
 #: What ``train(resume=True)`` reads from ``last.pt``.
@@ -255,7 +285,8 @@ def _resumed_config(config: TrainConfig, ckpt: dict, out: Path) -> TrainConfig:
     if config.max_symmetries is None:
         config = replace(config, max_symmetries=ckpt["config"].get("max_symmetries"))
     free = ("epochs", "num_threads")
-    saved = {k: v for k, v in ckpt["config"].items() if k not in free}
+    saved = {k: v for k, v in {**TRAINED_BEFORE_ROTATION_OPTIONS, **ckpt["config"]}.items()
+             if k not in free}
     mine = {k: v for k, v in asdict(config).items() if k not in free}
     if saved != mine:
         diff = {k: (saved.get(k), mine.get(k)) for k in mine if saved.get(k) != mine[k]}
@@ -279,6 +310,15 @@ def _split_keys(keys: list, config: TrainConfig) -> tuple[list, list]:
     return sorted(keys[n_val:]), sorted(keys[:n_val])
 
 
+def run_split(everything: PreparedDataset, config: TrainConfig) -> tuple[list, list]:
+    """The training and validation keys of a run: the crops of ``config.obj_ids`` (all when
+    None), then :func:`_split_keys` (seeded shuffle, ``max_samples``, ``val_fraction``)."""
+    keys = everything.keys
+    if config.obj_ids is not None:
+        keys = [k for i, k in enumerate(keys) if everything.record(i).obj_id in config.obj_ids]
+    return _split_keys(keys, config)
+
+
 class _Objective(torch.nn.Module):
     """The network and its loss in one module, so that DistributedDataParallel sees the
     loss tensor as the output (it cannot look inside a NetworkOutput dataclass)."""
@@ -287,6 +327,10 @@ class _Objective(torch.nn.Module):
         super().__init__()
         self.net = net
         self.config = config
+        self.object_only = config.method in BASELINES
+        """Drop the patches and groups before the network (:func:`object_only`): the
+        baselines' loss reads the object head alone. False encodes them all the same (the
+        earlier path; ``benchmarks/bench_train.py`` measures both)."""
         if config.method in BASELINES:
             self.used = ("object",)
         else:
@@ -295,6 +339,8 @@ class _Objective(torch.nn.Module):
     def forward(self, batch, targets, warmup: bool):
         """Total loss (the terms the config trains on) and the parts (0-d tensors)."""
         c = self.config
+        if self.object_only:
+            batch, targets = object_only(batch, targets)
         output = self.net(batch)
         if c.method == "pointnet2":
             loss = dense_point_loss(output, batch, targets).mean()
@@ -306,6 +352,24 @@ class _Objective(torch.nn.Module):
             axis_center_weight=c.axis_center_weight, balance=c.loss_balance)
         used = ("patch",) if warmup else self.used
         return sum(parts[p] for p in used), parts
+
+
+def object_only(batch: PatchBatch, targets: PoseTargets) -> tuple[PatchBatch, PoseTargets]:
+    """The batch without its patches and groups (one masked row of each), targets to match.
+
+    What the PointNet++ baselines train on: their loss reads the object head, which sees the
+    object cloud alone (its encoder pass is separate from the patches', BatchNorm included),
+    so its prediction and loss are those of the full batch; the network then encodes no
+    patch. BatchNorm's running statistics come from object clouds alone, as the baselines
+    see at inference (no patches there either).
+    """
+    B, k = batch.batch_size, batch.groups.shape[-1]
+    none = torch.zeros(B, 1, dtype=torch.bool, device=batch.patch_mask.device)
+    batch = replace(batch, patch_points=batch.patch_points[:, :1], patch_mask=none,
+                    groups=batch.groups.new_zeros(B, 1, k), group_mask=none, group_weights=None)
+    targets = replace(targets, **{name: getattr(targets, name)[:, :1] for name in (
+        "patch_points", "patch_kind", "patch_point", "patch_dir", "patch_radius")})
+    return batch, targets
 
 
 class _Mean:
@@ -404,7 +468,7 @@ def train(data_dir, out_dir, config: TrainConfig | None = None, resume: bool = F
     if rank != 0:
         root = prepare_dataset(data_dir, config.split, settings)
     everything = PreparedDataset(root, config.profile, seed=config.seed)
-    train_keys, val_keys = _split_keys(everything.keys, config)
+    train_keys, val_keys = run_split(everything, config)
     if not train_keys:
         raise ValueError(f"data_dir: no usable training samples in {data_dir} split "
                          f"{config.split!r}")
@@ -412,7 +476,8 @@ def train(data_dir, out_dir, config: TrainConfig | None = None, resume: bool = F
         needed = max(everything.record(i).n_poses for i in range(len(everything))) - 1
         config = replace(config, max_symmetries=max(get_profile(config.profile).max_symmetries,
                                                     needed))
-    train_ds = PreparedDataset(root, config.profile, config.seed, train_keys)
+    train_ds = PreparedDataset(root, config.profile, config.seed, train_keys,
+                               rotate=config.augment_rotation)
     val_ds = PreparedDataset(root, config.profile, config.seed, val_keys)
     per_rank = max(1, config.batch_size // world)
 
@@ -558,7 +623,8 @@ def load_run(path, map_location="cpu") -> tuple[StablePoseNet, TrainConfig]:
     ckpt = read_checkpoint(path, map_location=map_location)
     known = {f.name for f in fields(TrainConfig)}
     try:
-        saved = {**TRAINED_BEFORE_LOSS_OPTIONS, **ckpt["config"]}
+        saved = {**TRAINED_BEFORE_LOSS_OPTIONS, **TRAINED_BEFORE_ROTATION_OPTIONS,
+                 **ckpt["config"]}
         config = TrainConfig(**{k: v for k, v in saved.items() if k in known})
         net = _build_model(config)
     except (TypeError, ValueError) as error:

@@ -291,3 +291,74 @@ def test_checkpoint_whose_config_is_not_a_dict_is_refused(baseline, tmp_path):
     with pytest.raises(ValueError, match=r"string_config\.pt: not a `stablepose train` "
                                          r"checkpoint \(its 'config' is a str"):
         load_model(tmp_path / "string_config.pt")
+
+
+def test_rotation_options_train_load_and_resume_older_runs(baseline, data_dir, tmp_path):
+    """The kit's rotation options change the losses, are rebuilt by load_run, and a run saved
+    before they existed (its config.json without them) still resumes and loads."""
+    full = _rows(baseline[0])[1]
+    for name, overrides in [("sixd", dict(rotation="6d")), ("scaled", dict(coord_scale=10.0)),
+                            ("turned", dict(augment_rotation=True))]:
+        run = tmp_path / name
+        train(data_dir, run, default_config("tiny", epochs=2, **overrides), progress=False)
+        rows = _rows(run)
+        assert rows[1]["train_loss"] != pytest.approx(full["train_loss"], rel=1e-4), name
+        net, config = train_module.load_run(run)
+        assert (config.rotation, config.coord_scale) == (net.rotation, net.encoder.coord_scale)
+    assert load_model(tmp_path / "sixd").group_pose.rotation == "6d"
+    with pytest.raises(ValueError, match="rotation"):
+        default_config("tiny", rotation="euler")
+    with pytest.raises(ValueError, match="coord_scale"):
+        default_config("tiny", coord_scale=0.0)
+    # An older run: the options absent from its saved configuration.
+    run = tmp_path / "older"
+    train(data_dir, run, default_config("tiny", epochs=1), progress=False)
+    ckpt = torch.load(run / "last.pt", weights_only=True)
+    for key in train_module.TRAINED_BEFORE_ROTATION_OPTIONS:
+        del ckpt["config"][key]
+    torch.save(ckpt, run / "last.pt")
+    assert train_module.load_run(run / "last.pt")[1].rotation == "quat"
+    train(data_dir, run, default_config("tiny", epochs=2), resume=True, progress=False)
+    assert len(_rows(run)) == 2
+
+
+@pytest.mark.parametrize("method", ["pointnet2", "pointnet2_sym"])
+def test_baselines_skip_the_patches_with_the_same_loss_and_gradients(data_dir, method):
+    """The baselines' loss reads the object head alone: dropping the patches before the
+    network (train.object_only) leaves the loss and every gradient as they were."""
+    config = default_config("tiny", method=method, max_symmetries=11)
+    ds = PreparedDataset(_cache(data_dir, config), "tiny")
+    batch, targets = collate([ds[i] for i in range(6)])
+    assert batch.patch_mask.sum() > 6                       # the crops have patches to drop
+    results = {}
+    for skip in (False, True):
+        torch.manual_seed(0)
+        objective = train_module._Objective(train_module._build_model(config), config).train()
+        objective.object_only = skip
+        total, _ = objective(batch, targets, False)
+        total.backward()
+        results[skip] = total.detach(), {n: p.grad for n, p in objective.named_parameters()
+                                         if p.grad is not None}
+    torch.testing.assert_close(results[True][0], results[False][0], rtol=1e-6, atol=0)
+    assert results[True][1].keys() == results[False][1].keys()
+    for name, grad in results[True][1].items():
+        torch.testing.assert_close(grad, results[False][1][name], rtol=1e-5, atol=1e-8,
+                                   msg=name)
+    assert train_module._Objective(train_module._build_model(config), config).object_only
+    stripped, _ = train_module.object_only(batch, targets)
+    assert stripped.patch_points.shape[1] == 1 and not stripped.patch_mask.any()
+
+
+def test_obj_ids_train_on_those_objects_only(data_dir, tmp_path):
+    config = default_config("tiny", epochs=1)
+    ds = PreparedDataset(_cache(data_dir, config), "tiny")
+    objects = sorted({ds.record(i).obj_id for i in range(len(ds))})
+    chosen = [o for o in objects[:2]]
+    count = sum(ds.record(i).obj_id in chosen for i in range(len(ds)))
+    summary = train(data_dir, tmp_path / "two", default_config("tiny", epochs=1, obj_ids=chosen),
+                    progress=False)
+    assert summary["n_train"] + summary["n_val"] == count < len(ds)
+    assert train_module.load_run(tmp_path / "two")[1].obj_ids == tuple(chosen)
+    for bad in ([], "12", [0]):
+        with pytest.raises(ValueError, match="obj_ids"):
+            default_config("tiny", obj_ids=bad)
