@@ -74,7 +74,8 @@ __all__ = ["CACHE_VERSION", "POOL_FACTOR", "PrepareSettings", "SampleLabels", "S
            "prepare_dataset", "PreparedDataset", "rotate_about_view_ray", "collate"]
 
 #: Bumped whenever what a record holds or how it is computed changes.
-CACHE_VERSION = 3  # 2: records carry axis_flip; 3: and group_weights (k < 3: every group)
+CACHE_VERSION = 4  # 2: records carry axis_flip; 3: and group_weights (k < 3: every group);
+#                   4: patches of the compiled extraction (seed ties, batched cylinder draws)
 
 #: A record keeps at most ``POOL_FACTOR x`` the profile's point count per patch and for the
 #: object (a random subset): enough for fresh draws every epoch, bounded on disk.
