@@ -32,8 +32,8 @@ import torch
 from stablepose.checks import integer
 from stablepose.model.network import SYM_CONTINUOUS, SYM_DISCRETE, SYM_NONE
 
-__all__ = ["RecordErrors", "record_errors", "run_keys", "ProbeConfig", "ProbeResult", "probe_object_head",
-           "nearest_view_errors"]
+__all__ = ["RecordErrors", "record_errors", "run_keys", "ProbeConfig", "ProbeResult",
+           "probe_object_head", "nearest_view_errors"]
 
 SYMMETRY_NAMES = {SYM_NONE: "none", SYM_DISCRETE: "discrete", SYM_CONTINUOUS: "continuous"}
 

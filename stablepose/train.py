@@ -57,7 +57,8 @@ from stablepose.model.profiles import PROFILES, get_profile
 from stablepose.prepare import PreparedDataset, PrepareSettings, collate, prepare_dataset
 
 __all__ = ["TrainConfig", "PROFILE_DEFAULTS", "default_config", "train", "load_model", "load_run",
-           "read_checkpoint", "train_step", "run_split", "object_only", "LOSS_PARTS", "METRIC_COLUMNS"]
+           "read_checkpoint", "train_step", "run_split", "object_only", "LOSS_PARTS",
+           "METRIC_COLUMNS"]
 
 LOSS_PARTS = ("group", "patch", "context", "object")
 METHODS = ("stablepose", "pointnet2", "pointnet2_sym")
