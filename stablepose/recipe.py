@@ -106,7 +106,7 @@ def record_errors(checkpoint, data_dir, split: str, keys=None, batch_size: int =
     for start in tqdm(range(0, len(ds), batch_size), disable=not progress, desc="crops"):
         samples = [ds[i] for i in range(start, min(start + batch_size, len(ds)))]
         for s, est in zip(samples, estimator.estimate_prepared(samples), strict=True):
-            adi, rot, trans = pose_errors(est.T_m2c, s.T_m2c, s.model_points.astype(np.float64),
+            adi, _, rot, trans = pose_errors(est.T_m2c, s.T_m2c, s.model_points.astype(np.float64),
                                           symmetries[s.obj_id])
             rows.append((s.obj_id, SYMMETRY_NAMES[s.sym_class], est.route, rot, trans * 1e3,
                          adi < 0.1 * info[s.obj_id]["diameter"]))
