@@ -310,12 +310,11 @@ class StablePoseEstimator:
                 ``mask``, ``object_info``, optional ``model_points``/``model_normals``).
             icp: refine with ICP; None uses the estimator's setting.
         """
-        icp = self.icp if icp is None else bool(icp)
-        import torch
-
         from stablepose.patches import extract_patches
-        from stablepose.prepare import PrepareSettings, collate, record_from_sample, sample_rng
+        from stablepose.prepare import PrepareSettings, record_from_sample, sample_rng
         from stablepose.train import BASELINES
+
+        icp = self.icp if icp is None else bool(icp)
 
         settings = PrepareSettings(**self.config.prepare_settings_kwargs())
         results: list[PoseEstimate | None] = []
@@ -346,15 +345,7 @@ class StablePoseEstimator:
             return results
 
         start = time.perf_counter()
-        batch, _ = collate(prepared)
-        # Inference reads hypothesis 0 only, and the symmetries reconcile the group poses
-        # below, not the slots: an object with more symmetries than the heads have slots (one
-        # no training crop showed) is estimated all the same.
-        slots = self.net.profile.n_hypotheses
-        if int(batch.n_poses.max()) > slots:
-            batch = replace(batch, n_poses=batch.n_poses.clamp(max=slots))
-        with torch.no_grad():
-            out = self.net(batch)
+        batch, out = self._network_pass(prepared)
         network_seconds = (time.perf_counter() - start) / len(waiting)
         for b, (index, sample, n_patches, free, timings) in enumerate(waiting):
             timings["network"] = network_seconds
@@ -377,20 +368,27 @@ class StablePoseEstimator:
         items of a training cache) with one network pass: the route, group averaging and
         fallbacks of :meth:`estimate_batch`, from the sample's own patches and groups
         instead of a fresh extraction (no crop, no ICP, no free-DoF analysis)."""
+        if not samples:
+            return []
+        batch, out = self._network_pass(samples)
+        return [self._pose_from_output(out, batch, b, s, s.n_patches)
+                for b, s in enumerate(samples)]
+
+    def _network_pass(self, samples: list):
+        """``(batch, network output)`` of prepared samples, in one no-grad pass."""
         import torch
 
         from stablepose.prepare import collate
 
-        if not samples:
-            return []
         batch, _ = collate(samples)
+        # Inference reads hypothesis 0 only, and the symmetries reconcile the group poses, not
+        # the slots: an object with more symmetries than the heads have slots (one no training
+        # crop showed) is estimated all the same.
         slots = self.net.profile.n_hypotheses
         if int(batch.n_poses.max()) > slots:
             batch = replace(batch, n_poses=batch.n_poses.clamp(max=slots))
         with torch.no_grad():
-            out = self.net(batch)
-        return [self._pose_from_output(out, batch, b, s, s.n_patches)
-                for b, s in enumerate(samples)]
+            return batch, self.net(batch)
 
     def _observe(self, req: dict):
         """The object's crop as an ObjectSample with an unknown (NaN) pose, or (None, why)."""
