@@ -15,6 +15,7 @@ from stablepose.patches.organized import (
     cell_statistics,
     classify_regions,
     compatible_components,
+    compatible_links,
     merge_planes,
     seed_regions,
 )
@@ -171,21 +172,10 @@ def test_components_equal_a_sparse_graph_search(crop, name):
 
     cells = cell_statistics(*crop[name])
     comp = compatible_components(cells)
-    params = PatchParams()
-    gh, gw = cells.gh, cells.gw
-    ids = np.arange(gh * gw).reshape(gh, gw)
-    a = np.concatenate([ids[:, :-1].ravel(), ids[:-1, :].ravel()])
-    b = np.concatenate([ids[:, 1:].ravel(), ids[1:, :].ravel()])
-    ok = cells.planar[a] & cells.planar[b]
-    a, b = a[ok], b[ok]
-    na, nb, d = cells.normal[a], cells.normal[b], cells.mean[b] - cells.mean[a]
-    tol = params.grow_slope * np.linalg.norm(d, axis=1) + depth_sigma(
-        0.5 * (cells.mean[a, 2] + cells.mean[b, 2]), params)
-    link = ((np.sum(na * nb, axis=1) >= params.grow_cos)
-            & (np.abs(np.sum(na * d, axis=1)) <= tol) & (np.abs(np.sum(nb * d, axis=1)) <= tol))
-    graph = coo_matrix((np.ones(int(link.sum())), (a[link], b[link])), shape=(gh * gw,) * 2)
+    a, b = compatible_links(cells)
+    graph = coo_matrix((np.ones(len(a)), (a, b)), shape=(cells.gh * cells.gw,) * 2)
     reference = connected_components(graph, directed=False)[1]
-    assert link.sum() > 10
+    assert len(a) > 10
     # The same partition: component ids map one to one.
     pairs = np.unique(np.stack([comp, reference]), axis=1)
     assert len(np.unique(pairs[0])) == len(np.unique(pairs[1])) == pairs.shape[1]

@@ -52,8 +52,8 @@ from stablepose.geometry import perpendicular_basis
 from stablepose.patches.types import Patch, cylinder_distance, cylinder_normals, plane_distance
 
 __all__ = ["PatchParams", "extract_patches", "auto_cell_size", "depth_sigma", "CellStats",
-           "cell_statistics", "compatible_components", "seed_regions", "classify_regions",
-           "merge_planes", "assign_pixels"]
+           "cell_statistics", "compatible_links", "compatible_components", "seed_regions",
+           "classify_regions", "merge_planes", "assign_pixels"]
 
 
 @dataclass(frozen=True)
@@ -351,6 +351,29 @@ def _fit_scatters(cov: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return np.stack([low, 3.0 * q - high - low, high], axis=1), normal
 
 
+def compatible_links(cells: CellStats, params: PatchParams | None = None
+                     ) -> tuple[np.ndarray, np.ndarray]:
+    """Step 3's links, as numpy computes them: ``(a, b)``, (L,) ids of linked planar cells.
+
+    Two neighbouring planar cells are linked when their normals agree (``grow_cos``) and each
+    cell's mean lies within the depth-dependent tolerance of the other's plane.
+    """
+    params = params or PatchParams()
+    gh, gw = cells.gh, cells.gw
+    ids = np.arange(gh * gw).reshape(gh, gw)
+    a = np.concatenate([ids[:, :-1].ravel(), ids[:-1, :].ravel()])
+    b = np.concatenate([ids[:, 1:].ravel(), ids[1:, :].ravel()])
+    ok = cells.planar[a] & cells.planar[b]
+    a, b = a[ok], b[ok]
+    na, nb = cells.normal[a], cells.normal[b]
+    d = cells.mean[b] - cells.mean[a]
+    tol = params.grow_slope * np.linalg.norm(d, axis=1) + depth_sigma(
+        0.5 * (cells.mean[a, 2] + cells.mean[b, 2]), params)
+    link = ((np.sum(na * nb, axis=1) >= params.grow_cos)
+            & (np.abs(np.sum(na * d, axis=1)) <= tol) & (np.abs(np.sum(nb * d, axis=1)) <= tol))
+    return a[link], b[link]
+
+
 def _compatible_components(cells: _Cells, params: PatchParams, compiled: bool) -> np.ndarray:
     """Connected components ``(C,)`` of planar cells joined by compatible 4-neighbour links.
 
@@ -363,24 +386,12 @@ def _compatible_components(cells: _Cells, params: PatchParams, compiled: bool) -
                                              cells.gw, params.grow_cos, params.grow_slope,
                                              params.sigma_coeff, params.sigma_margin)
     gh, gw = cells.gh, cells.gw
-    ids = np.arange(gh * gw).reshape(gh, gw)
-    a = np.concatenate([ids[:, :-1].ravel(), ids[:-1, :].ravel()])
-    b = np.concatenate([ids[:, 1:].ravel(), ids[1:, :].ravel()])
-    ok = cells.planar[a] & cells.planar[b]
-    a, b = a[ok], b[ok]
-    na, nb = cells.normal[a], cells.normal[b]
-    d = cells.mean[b] - cells.mean[a]
-    sep = np.linalg.norm(d, axis=1)
-    tol = params.grow_slope * sep + depth_sigma(0.5 * (cells.mean[a, 2] + cells.mean[b, 2]),
-                                                params)
-    link = ((np.sum(na * nb, axis=1) >= params.grow_cos)
-            & (np.abs(np.sum(na * d, axis=1)) <= tol) & (np.abs(np.sum(nb * d, axis=1)) <= tol))
+    a, b = compatible_links(cells, params)
     # The graph drawn on a (2 gh - 1, 2 gw - 1) image: cell (i, j) at pixel (2i, 2j), a link
     # at the pixel between its two cells; 4-connected labelling then joins exactly the cells
     # that a chain of links joins.
     image = np.zeros((2 * gh - 1, 2 * gw - 1), dtype=bool)
     image[::2, ::2] = cells.planar.reshape(gh, gw)
-    a, b = a[link], b[link]
     image[(a // gw) + (b // gw), (a % gw) + (b % gw)] = True
     label, count = ndimage.label(image)
     comp = label[::2, ::2].ravel() - 1
