@@ -5,7 +5,10 @@ same way: the model, placed at the estimated ``T_m2c``, is pulled onto the obser
 by ICP (Besl and McKay 1992; point-to-plane: Chen and Medioni 1992). Each iteration pairs
 every (camera-facing) model point with its nearest scene point within the correspondence
 distance (Open3D's k-d tree search, ``open3d.core.nns``) and solves for the motion that best
-aligns the pairs (Open3D's ``TransformationEstimationPointToPoint`` / ``...PointToPlane``).
+aligns the pairs: the closed forms of Open3D's ``TransformationEstimationPointToPoint`` /
+``...PointToPlane``, in one compiled pass over the pairs (:mod:`stablepose.icp_kernels`; the
+Open3D calls need a point cloud and a pair list built for every iteration, which cost as much
+as the search: on 80 test crops, ICP 82 -> 64 ms an object, the same poses to 1e-13).
 The *model* is the source and the *scene* the target, so the result maps model to camera,
 like ``T_m2c``.
 
@@ -71,11 +74,12 @@ of those inlier distances. Self-occluded model points count against it, so a per
 a concave part scores below 1; it ranks hypotheses of the same object, it is not a
 probability.
 
-Determinism: ICP has no randomness, but Open3D sums its normal equations over OpenMP
-threads in no fixed order, so with several threads two identical calls differed in the last
-bits in our tests. The Open3D calls here therefore run inside ``open3d_quiet_serial()``: one
-Open3D thread (an object crop takes milliseconds; it cost ~10 % here) and warnings silenced,
-both restored afterwards. The thread count is process-wide Open3D state: do not run Open3D
+Determinism: ICP has no randomness, and the compiled step sums its pairs in one fixed order.
+Open3D's own reductions (the baselines' RANSAC and registration calls) run over OpenMP threads
+in no fixed order, so with several threads two identical calls differed in the last bits in
+our tests. The Open3D calls here therefore run inside ``open3d_quiet_serial()``: one Open3D
+thread (an object crop takes milliseconds; it cost ~10 % here) and warnings silenced, both
+restored afterwards. The thread count is process-wide Open3D state: do not run Open3D
 from other Python threads at the same time.
 """
 
@@ -119,9 +123,6 @@ SCREEN_MARGIN = 0.05
 
 #: ICP error metrics ``IcpScene.refine`` accepts.
 METHODS = ("point_to_plane", "point_to_point")
-
-_REG = o3d.pipelines.registration
-
 
 # ----------------------------------------------------------------------------- input checks
 
@@ -216,13 +217,6 @@ def open3d_quiet_serial():
         o3d.utility.set_max_threads(threads)
 
 
-def _cloud(points: np.ndarray, normals: np.ndarray | None = None) -> o3d.geometry.PointCloud:
-    pc = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(points))
-    if normals is not None:
-        pc.normals = o3d.utility.Vector3dVector(normals)
-    return pc
-
-
 def _moved(T: np.ndarray, points: np.ndarray) -> np.ndarray:
     """``apply(T, points)`` without its input checks, for the ICP loop's checked arrays."""
     return points @ T[:3, :3].T + T[:3, 3]
@@ -237,11 +231,6 @@ def _facing(T: np.ndarray, model_points: np.ndarray, model_normals: np.ndarray |
     return model_points[facing] if np.count_nonzero(facing) >= 3 else model_points
 
 
-def _largest_motion(delta: np.ndarray, points: np.ndarray) -> float:
-    """How far (metres) the motion ``delta`` (4, 4) moves any of ``points`` (N, 3)."""
-    return float(np.sqrt(np.max(np.sum((_moved(delta, points) - points) ** 2, axis=1))))
-
-
 class _NearestScenePoint:
     """Nearest-neighbour queries into a fixed cloud (Open3D's k-d tree search, built once)."""
 
@@ -250,10 +239,10 @@ class _NearestScenePoint:
         self._search.knn_index()
 
     def query(self, queries: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """For each of ``queries`` (Q, 3): the distance (metres) to and index of its nearest
-        point, ``(Q,) float64`` and ``(Q,) int``."""
+        """For each of ``queries`` (Q, 3): the squared distance (square metres) to and index
+        of its nearest point, ``(Q,) float64`` and ``(Q,) int64``."""
         index, squared = self._search.knn_search(o3d.core.Tensor(queries), 1)
-        return np.sqrt(squared.numpy()[:, 0]), index.numpy()[:, 0]
+        return squared.numpy()[:, 0], index.numpy()[:, 0]
 
 
 def _even_stride(count: int, at_most: int) -> np.ndarray:
@@ -289,13 +278,12 @@ class IcpScene:
         self.points, self.normals = check_cloud(points, normals, "scene")
         with open3d_quiet_serial():
             self._tree = _NearestScenePoint(self.points)
-            self._cloud = _cloud(self.points, self.normals)
             if len(self.points) <= MAX_SCENE_POINTS:
-                self._coarse_tree, self._coarse_cloud = self._tree, self._cloud
+                self._coarse_tree, self._coarse_points = self._tree, self.points
             else:
-                keep = _even_stride(len(self.points), MAX_SCENE_POINTS)
-                self._coarse_tree = _NearestScenePoint(self.points[keep])
-                self._coarse_cloud = _cloud(self.points[keep])
+                self._coarse_points = self.points[_even_stride(len(self.points),
+                                                               MAX_SCENE_POINTS)]
+                self._coarse_tree = _NearestScenePoint(self._coarse_points)
 
     def fit(self, T, model_points, model_normals=None,
             max_correspondence: float = 0.0025) -> tuple[float, float]:
@@ -316,11 +304,11 @@ class IcpScene:
         model, normals = check_cloud(model_points, model_normals, "model")
         distance = positive(max_correspondence, "max_correspondence")
         with open3d_quiet_serial():
-            gaps, _ = self._tree.query(_moved(T, _facing(T, model, normals)))
-        inliers = gaps[gaps <= distance]
+            squared, _ = self._tree.query(_moved(T, _facing(T, model, normals)))
+        inliers = squared[squared <= distance * distance]
         if len(inliers) == 0:
             return 0.0, 0.0
-        return len(inliers) / len(gaps), float(np.sqrt(np.mean(inliers ** 2)))
+        return len(inliers) / len(squared), float(np.sqrt(np.mean(inliers)))
 
     def refine(self, T_init, model_points, model_normals=None, *, max_correspondence=None,
                iterations: int = 30, method: str = "point_to_plane",
@@ -419,36 +407,26 @@ class IcpScene:
                 diameter) -> np.ndarray:
         """``T`` after the ICP stages ``stages`` (indices into ``distances``); the last of
         ``distances`` is the fine one (every scene point, error metric ``method``)."""
-        point_to_point = _REG.TransformationEstimationPointToPoint(False)
-        final = (_REG.TransformationEstimationPointToPlane() if method == "point_to_plane"
-                 else point_to_point)
+        from stablepose.icp_kernels import align_step
+
         with open3d_quiet_serial():
             for k in stages:
                 distance, last = distances[k], k == len(distances) - 1
-                estimation = final if last else point_to_point
-                tree, target = ((self._tree, self._cloud) if last
-                                else (self._coarse_tree, self._coarse_cloud))
+                plane = last and method == "point_to_plane"
+                tree, target = ((self._tree, self.points) if last
+                                else (self._coarse_tree, self._coarse_points))
+                normals = self.normals if plane else target  # not read without ``plane``
                 for step in range(int(iterations)):
                     if step % CULL_EVERY == 0:
                         source = _facing(T, model, model_n)
                         if not last:
                             source = source[_even_stride(len(source), COARSE_MODEL_POINTS)]
                     moved = _moved(T, source)
-                    gaps, partners = tree.query(moved)
-                    found = np.flatnonzero(gaps <= distance)
-                    if len(found) < 3:
+                    squared, partners = tree.query(moved)
+                    delta, motion, pairs = align_step(moved, squared, partners, target,
+                                                      normals, distance, plane)
+                    if pairs < 3:
                         break
-                    pairs = o3d.utility.Vector2iVector(
-                        np.column_stack([found, partners[found]]).astype(np.int32))
-                    moved_cloud = _cloud(moved)
-                    delta = np.asarray(estimation.compute_transformation(moved_cloud, target,
-                                                                         pairs))
-                    motion = _largest_motion(delta, moved)
-                    if estimation is not point_to_point and motion > distance:
-                        # A sliding direction made the point-to-plane system (near) singular.
-                        delta = np.asarray(point_to_point.compute_transformation(
-                            moved_cloud, target, pairs))
-                        motion = _largest_motion(delta, moved)
                     T = delta @ T
                     if motion < CONVERGED * diameter:
                         break

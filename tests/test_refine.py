@@ -10,6 +10,7 @@ from stablepose import refine
 from stablepose.baselines import model_cloud, render_crop
 from stablepose.data.shapes import make_part
 from stablepose.geometry import (
+    apply,
     compose,
     invert,
     make_transform,
@@ -244,3 +245,59 @@ def test_refine_best_keeps_the_best_start_and_screens_hopeless_ones(bracket, mon
     fine_runs.clear()
     assert scene.refine_best([away, near], points, normals)[0] == 1
     assert fine_runs == [[0, 1], [0, 1]]
+
+
+@pytest.mark.parametrize("plane", [False, True])
+def test_compiled_step_is_open3ds(plane):
+    """The compiled ICP step solves what Open3D's estimators solve, to round-off; with fewer
+    than three pairs it is the identity, and a point-to-plane step that slides the model
+    farther than the correspondence distance falls back to the point-to-point one."""
+    import open3d as o3d
+
+    from stablepose.icp_kernels import align_step
+
+    rng = np.random.default_rng(3)
+    ours = rng.normal(size=(200, 3)) * 0.03
+    normals = rng.normal(size=(200, 3))
+    normals /= np.linalg.norm(normals, axis=1)[:, None]
+    partners = rng.permutation(200)
+    theirs = np.empty_like(ours)                   # ours[i]'s partner is theirs[partners[i]]
+    theirs[partners] = apply(make_transform(rotation_about_axis([0.2, -0.1, 0.3], 0.05),
+                                            [0.004, -0.002, 0.003]), ours)
+    theirs += rng.normal(size=theirs.shape) * 3e-4
+    squared = rng.uniform(0, 2e-4, 200)            # pairs beyond 1 cm are dropped
+    found = squared <= 1e-4
+    regs = o3d.pipelines.registration
+    estimation = (regs.TransformationEstimationPointToPlane() if plane
+                  else regs.TransformationEstimationPointToPoint(False))
+    target = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(theirs))
+    target.normals = o3d.utility.Vector3dVector(normals)
+    pairs = o3d.utility.Vector2iVector(
+        np.column_stack([np.flatnonzero(found), partners[found]]).astype(np.int32))
+    expected = np.asarray(estimation.compute_transformation(
+        o3d.geometry.PointCloud(o3d.utility.Vector3dVector(ours)), target, pairs))
+    delta, motion, n_pairs = align_step(ours, squared, partners, theirs, normals, 0.01, plane)
+    assert n_pairs == found.sum()
+    np.testing.assert_allclose(delta, expected, atol=1e-12)
+    assert motion == pytest.approx(np.linalg.norm(apply(delta, ours) - ours, axis=1).max())
+
+    few = np.full(200, 1.0)
+    few[:2] = 0.0
+    delta, motion, n_pairs = align_step(ours, few, partners, theirs, normals, 0.01, plane)
+    assert n_pairs == 2 and motion == 0.0 and np.array_equal(delta, np.eye(4))
+
+
+def test_compiled_point_to_plane_falls_back_on_a_sliding_direction():
+    """Pairs on one plane leave the in-plane motions free: the 6x6 system is singular and the
+    step is the point-to-point one."""
+    from stablepose.icp_kernels import align_step
+
+    rng = np.random.default_rng(4)
+    ours = np.column_stack([rng.uniform(-0.02, 0.02, (100, 2)), np.zeros(100)])
+    theirs = ours + [0.003, 0.001, 0.002]
+    normals = np.tile([0.0, 0.0, 1.0], (100, 1))
+    squared, partners = np.zeros(100), np.arange(100)
+    plane = align_step(ours, squared, partners, theirs, normals, 0.01, True)[0]
+    point = align_step(ours, squared, partners, theirs, normals, 0.01, False)[0]
+    np.testing.assert_allclose(plane, point, atol=1e-12)
+    np.testing.assert_allclose(point[:3, 3], [0.003, 0.001, 0.002], atol=1e-12)

@@ -1,0 +1,138 @@
+"""Compiled (numba) kernel of one ICP iteration's alignment, for :mod:`stablepose.refine`.
+
+Given the model points at the current pose and each one's nearest scene point, one pass over
+the pairs within the correspondence distance sums what the closed-form step needs, then
+solves it: the point-to-point motion (Horn 1987 / Umeyama 1991 without scale: the SVD of the
+pairs' cross-covariance) or the linearised point-to-plane one (Chen and Medioni 1992; Low
+2004: the 6x6 normal equations, the rotation rebuilt from its three angles), the same steps as
+Open3D's ``TransformationEstimationPointToPoint`` / ``...PointToPlane`` (the tests hold them to
+1e-12). Done in Python with Open3D, the step cost about four times the nearest-neighbour
+search itself in building the clouds and pair lists it needs. Compiled on first use and cached
+on disk (``cache=True``); imported by ``refine`` on the first ICP run (importing numba costs
+about half a second).
+"""
+
+from __future__ import annotations
+
+import numba
+import numpy as np
+
+__all__ = ["align_step"]
+
+_jit = numba.njit(cache=True, nogil=True)
+
+
+@_jit
+def _point_to_point(moved, target, found, partners):
+    """The rigid motion (4, 4) taking the found points closest to their partners."""
+    n = 0
+    mine = np.zeros(3)
+    yours = np.zeros(3)
+    cross = np.zeros((3, 3))
+    for i in range(len(moved)):
+        if found[i]:
+            j = partners[i]
+            n += 1
+            for a in range(3):
+                mine[a] += moved[i, a]
+                yours[a] += target[j, a]
+                for b in range(3):
+                    cross[a, b] += moved[i, a] * target[j, b]
+    mine /= n
+    yours /= n
+    for a in range(3):
+        for b in range(3):
+            cross[a, b] -= n * mine[a] * yours[b]
+    U, _, Vt = np.linalg.svd(cross)
+    flip = np.eye(3)
+    flip[2, 2] = np.sign(np.linalg.det(U @ Vt))  # a rotation, not a mirror
+    R = Vt.T @ flip @ U.T
+    delta = np.eye(4)
+    delta[:3, :3] = R
+    delta[:3, 3] = yours - R @ mine
+    return delta
+
+
+@_jit
+def _point_to_plane(moved, target, normals, found, partners):
+    """The motion (4, 4) minimising the found pairs' point-to-plane distances to first order
+    in the rotation, and False when the normal equations are singular (then the identity)."""
+    JTJ = np.zeros((6, 6))
+    JTr = np.zeros(6)
+    J = np.zeros(6)
+    for i in range(len(moved)):
+        if found[i]:
+            j = partners[i]
+            p0, p1, p2 = moved[i, 0], moved[i, 1], moved[i, 2]
+            n0, n1, n2 = normals[j, 0], normals[j, 1], normals[j, 2]
+            J[0], J[1], J[2] = p1 * n2 - p2 * n1, p2 * n0 - p0 * n2, p0 * n1 - p1 * n0
+            J[3], J[4], J[5] = n0, n1, n2
+            r = (p0 - target[j, 0]) * n0 + (p1 - target[j, 1]) * n1 + (p2 - target[j, 2]) * n2
+            for a in range(6):
+                JTr[a] += J[a] * r
+                for b in range(6):
+                    JTJ[a, b] += J[a] * J[b]
+    delta = np.eye(4)
+    try:
+        x = np.linalg.solve(JTJ, -JTr)
+    except Exception:  # numba raises LinAlgError on an exactly singular system
+        return delta, False
+    if not np.all(np.isfinite(x)):
+        return delta, False
+    ca, cb, cg = np.cos(x[0]), np.cos(x[1]), np.cos(x[2])
+    sa, sb, sg = np.sin(x[0]), np.sin(x[1]), np.sin(x[2])
+    delta[0, 0], delta[0, 1], delta[0, 2] = cg * cb, cg * sb * sa - sg * ca, cg * sb * ca + sg * sa
+    delta[1, 0], delta[1, 1], delta[1, 2] = sg * cb, sg * sb * sa + cg * ca, sg * sb * ca - cg * sa
+    delta[2, 0], delta[2, 1], delta[2, 2] = -sb, cb * sa, cb * ca          # Rz(g) Ry(b) Rx(a)
+    delta[0, 3], delta[1, 3], delta[2, 3] = x[3], x[4], x[5]
+    return delta, True
+
+
+@_jit
+def _largest_motion(delta, points):
+    """How far (metres) ``delta`` (4, 4) moves any of ``points`` (N, 3)."""
+    largest = 0.0
+    for i in range(len(points)):
+        s = 0.0
+        for a in range(3):
+            moved = delta[a, 3] - points[i, a]
+            for b in range(3):
+                moved += delta[a, b] * points[i, b]
+            s += moved * moved
+        largest = max(largest, s)
+    return np.sqrt(largest)
+
+
+@_jit
+def align_step(moved, squared, partners, target, normals, distance, plane):
+    """One ICP iteration's motion.
+
+    Args:
+        moved: (K, 3) float64 model points at the current pose, camera frame, metres.
+        squared, partners: (K,) float64 squared distance (m^2) to and (K,) int index of each
+            one's nearest point in ``target``.
+        target: (N, 3) float64 scene points; normals: (N, 3) their unit normals (read only
+            when ``plane``; any (N, 3) array otherwise).
+        distance: the correspondence distance, metres: pairs farther apart are left out.
+        plane: point-to-plane (True) or point-to-point (False). A point-to-plane motion that
+            moves any point of ``moved`` farther than ``distance``, or whose equations are
+            singular, is replaced by the point-to-point one (a sliding direction; see
+            :mod:`stablepose.refine`).
+
+    Returns:
+        ``(delta (4, 4), motion, pairs)``: the motion to apply on the left of the pose, how
+        far (metres) it moves the farthest-moved point of ``moved``, and the number of pairs
+        used; with fewer than 3 pairs, the identity and motion 0.
+    """
+    found = squared <= distance * distance
+    pairs = int(np.count_nonzero(found))
+    if pairs < 3:
+        return np.eye(4), 0.0, pairs
+    if plane:
+        delta, solved = _point_to_plane(moved, target, normals, found, partners)
+        if solved:
+            motion = _largest_motion(delta, moved)
+            if motion <= distance:
+                return delta, motion, pairs
+    delta = _point_to_point(moved, target, found, partners)
+    return delta, _largest_motion(delta, moved), pairs
