@@ -2,11 +2,13 @@
 process, interleaved.
 
 - ``earlier``: every item re-reads its record's ``.npz`` file, each set abstraction
-  gathers ``[xyz - centroid, features]`` for every neighbour before its first layer, and
+  samples its centroids with the torch loop and gathers ``[xyz - centroid, features]`` for
+  every neighbour before its first layer, and
   the continuous-symmetry loss rotates the points by a matrix per angle
   (``losses.axis_rotation_by_matrices``): the kit's path before issue 18;
-- ``kit``: records kept in memory after their first read, each set abstraction's first
-  layer applied once per point and then gathered (``SetAbstraction`` docstring), and
+- ``kit``: records kept in memory after their first read, the centroids sampled by the
+  compiled kernel (``stablepose.model.kernels``), each set abstraction's first layer applied
+  once per point and then gathered (``SetAbstraction`` docstring), and
   ``losses.axis_rotation_loss`` from three fields per point.
 
 With ``--method pointnet2`` or ``pointnet2_sym`` (the PointNet++ baselines) the kit's path

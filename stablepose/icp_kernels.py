@@ -1,13 +1,22 @@
-"""Compiled (numba) kernel of one ICP iteration's alignment, for :mod:`stablepose.refine`.
+"""Compiled (numba) kernels of ICP's two steps, for :mod:`stablepose.refine`.
 
-Given the model points at the current pose and each one's nearest scene point, one pass over
-the pairs within the correspondence distance sums what the closed-form step needs, then
-solves it: the point-to-point motion (Horn 1987 / Umeyama 1991 without scale: the SVD of the
-pairs' cross-covariance) or the linearised point-to-plane one (Chen and Medioni 1992; Low
-2004: the 6x6 normal equations, the rotation rebuilt from its three angles), the same steps as
-Open3D's ``TransformationEstimationPointToPoint`` / ``...PointToPlane`` (the tests hold them to
-1e-12). Done in Python with Open3D, the step cost about four times the nearest-neighbour
-search itself in building the clouds and pair lists it needs. Compiled on first use and cached
+**The search within a short distance.** :func:`build_grid` sorts the scene points into a
+uniform grid of cubic cells at least as wide as the distance (a counting sort, one pass), and
+:func:`grid_nearest` finds each query's nearest scene point within the distance among the 27
+cells around its own: exact, like a k-d tree, and cheaper when the distance is short (the
+fine ICP stages and the fit scores: a few points a cell). For a wide distance the cells hold
+hundreds of points each and the k-d tree is faster.
+
+**The step.** Given the model points at the current pose and each one's nearest scene
+point, one pass over the pairs within the correspondence distance sums what the closed-form
+step needs, then solves it: the point-to-point motion (Horn 1987 / Umeyama 1991 without
+scale: the SVD of the pairs' cross-covariance) or the linearised point-to-plane one (Chen and
+Medioni 1992; Low 2004: the 6x6 normal equations, the rotation rebuilt from its three angles),
+the same steps as Open3D's ``TransformationEstimationPointToPoint`` / ``...PointToPlane``
+(the tests hold them to 1e-12), without the point cloud and pair list those need built at
+every iteration.
+
+Compiled on first use and cached
 on disk (``cache=True``); imported by ``refine`` on the first ICP run (importing numba costs
 about half a second).
 """
@@ -17,9 +26,80 @@ from __future__ import annotations
 import numba
 import numpy as np
 
-__all__ = ["align_step"]
+__all__ = ["build_grid", "grid_nearest", "align_step"]
 
 _jit = numba.njit(cache=True, nogil=True)
+
+
+@_jit
+def build_grid(points, cell):
+    """The cells of ``points`` (N, 3) float64 in a grid of cubes of side ``cell`` (metres).
+
+    Returns:
+        ``(origin (3,), dims (3,) int64, starts (C + 1,) int64, order (N,) int64, sorted
+        (N, 3))``: cell ``(i, j, k)`` (linear index ``(i dims[1] + j) dims[2] + k``) holds
+        the points ``order[starts[c]:starts[c + 1]]``, which are ``sorted[starts[c]:...]``.
+    """
+    origin = np.empty(3)
+    dims = np.empty(3, dtype=np.int64)
+    for a in range(3):
+        low, high = points[:, a].min(), points[:, a].max()
+        origin[a] = low
+        dims[a] = int((high - low) / cell) + 1
+    keys = np.empty(len(points), dtype=np.int64)
+    for i in range(len(points)):
+        key = 0
+        for a in range(3):
+            key = key * dims[a] + min(int((points[i, a] - origin[a]) / cell), dims[a] - 1)
+        keys[i] = key
+    starts = np.zeros(dims[0] * dims[1] * dims[2] + 1, dtype=np.int64)
+    for key in keys:
+        starts[key + 1] += 1
+    for c in range(1, len(starts)):
+        starts[c] += starts[c - 1]
+    filled = starts[:-1].copy()
+    order = np.empty(len(points), dtype=np.int64)
+    for i in range(len(points)):
+        order[filled[keys[i]]] = i
+        filled[keys[i]] += 1
+    return origin, dims, starts, order, points[order]
+
+
+@_jit
+def grid_nearest(queries, origin, dims, starts, order, sorted_points, cell, distance):
+    """Each query's nearest grid point within ``distance`` (metres, at most ``cell``).
+
+    Args:
+        queries: (Q, 3) float64, metres; origin ... sorted_points: :func:`build_grid`'s
+            arrays for cells of side ``cell``.
+
+    Returns:
+        ``(squared (Q,) float64, index (Q,) int64)``: the squared distance (m^2) to and index
+        of the nearest point; ``inf`` and -1 where no point lies within ``distance``.
+    """
+    squared = np.full(len(queries), np.inf)
+    index = np.full(len(queries), -1, dtype=np.int64)
+    home = np.empty(3, dtype=np.int64)
+    for q in range(len(queries)):
+        for a in range(3):
+            # Clamped so that a far-away query cannot overflow; it then finds no cell.
+            position = (queries[q, a] - origin[a]) / cell
+            home[a] = int(np.floor(min(max(position, -2.0), dims[a] + 1.0)))
+        best = distance * distance
+        for i in range(max(home[0] - 1, 0), min(home[0] + 1, dims[0] - 1) + 1):
+            for j in range(max(home[1] - 1, 0), min(home[1] + 1, dims[1] - 1) + 1):
+                row = (i * dims[1] + j) * dims[2]
+                for k in range(max(home[2] - 1, 0), min(home[2] + 1, dims[2] - 1) + 1):
+                    for s in range(starts[row + k], starts[row + k + 1]):
+                        d = 0.0
+                        for a in range(3):
+                            g = sorted_points[s, a] - queries[q, a]
+                            d += g * g
+                        if d < best or (d == best and index[q] < 0):
+                            best, index[q] = d, order[s]
+        if index[q] >= 0:
+            squared[q] = best
+    return squared, index
 
 
 @_jit

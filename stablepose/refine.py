@@ -37,12 +37,19 @@ Three details matter for a partial view of a complete model:
   run's 406 validation crops, against 500 model points) costs about as much as ten
   nearest-neighbour queries of the model; Open3D's ``registration_icp`` builds one at every
   call, and back-face culling needs a call every few iterations. :class:`IcpScene` builds the
-  crop's trees once and serves every ICP run and fit score on it (PPF screens five hypotheses
-  per crop, StablePose up to three, or six on its object fallback; see below). The coarse
+  crop's search structures once, on first use, and serves every ICP run and fit score on it
+  (PPF screens five hypotheses per crop, StablePose up to three, or six on its object
+  fallback; see below): a k-d tree for the wide stages, and for the short distances of the
+  fine stages and the fit scores a grid of cells as wide as the distance
+  (:mod:`stablepose.icp_kernels`; on 80 test crops ICP 1.43x faster than with the tree
+  alone, the same poses to 1e-13). The coarse
   stages search at most ``MAX_SCENE_POINTS`` scene points (an even stride through the crop's
   pixels) and align at most ``COARSE_MODEL_POINTS`` model points; the last stage and the
   fitness use every point, which keeps the precision. A stage ends after ``iterations`` or
-  once an iteration moves no aligned model point more than ``CONVERGED`` x the diameter. On
+  once an iteration moves no aligned model point more than ``CONVERGED`` x the diameter (or,
+  in the wide stages, ``CONVERGED_FRACTION`` x the stage's distance: on the 406 validation
+  crops ADI recall after ICP 0.968 at 55 ms an object without it, 0.970 at 50 ms with 0.01,
+  0.963 and 0.966 at 42 and 37 ms with 0.02 and 0.03). On
   the 300 test crops the `cpu` run shares with the classical peers, starting from its
   StablePose poses (same machine and load): ADI recall after ICP 0.947 at 52 ms an object
   with ``registration_icp`` (30 iterations a stage), 0.950 at 23 ms this way; on the 406
@@ -96,8 +103,9 @@ from stablepose.checks import integer, positive
 from stablepose.geometry import check_pose
 
 __all__ = ["ICP_STAGES", "MAX_SCENE_POINTS", "COARSE_MODEL_POINTS", "CULL_EVERY", "CONVERGED",
-           "SCREEN_AFTER", "SCREEN_MARGIN", "METHODS", "check_cloud", "cloud_diameter",
-           "model_diameter", "open3d_quiet_serial", "IcpScene", "evaluate_fit", "refine_icp"]
+           "CONVERGED_FRACTION", "SCREEN_AFTER", "SCREEN_MARGIN", "GRID_FRACTION", "GRID_CELLS",
+           "METHODS", "check_cloud", "cloud_diameter", "model_diameter", "open3d_quiet_serial",
+           "IcpScene", "evaluate_fit", "refine_icp"]
 
 #: Correspondence distances of the coarse-to-fine stages, as fractions of the diameter.
 ICP_STAGES = (0.3, 0.15, 0.05, 0.025)
@@ -108,11 +116,20 @@ MAX_SCENE_POINTS = 4000
 #: The coarse ICP stages align at most this many of the camera-facing model points.
 COARSE_MODEL_POINTS = 150
 
+#: A nearest-neighbour search within less than this fraction of the scene's extent uses a grid
+#: of cells as wide as its distance, of at most ``GRID_CELLS`` cells along any axis.
+GRID_FRACTION = 1 / 16
+GRID_CELLS = 64
+
 #: With model normals, the camera-facing model points are re-selected every this many steps.
 CULL_EVERY = 5
 
 #: A stage ends once an iteration moves no model point more than this fraction of the diameter.
 CONVERGED = 1e-3
+
+#: ... or than this fraction of the stage's correspondence distance, whichever is larger: a
+#: wide stage only has to bring the pose into the next one's basin (see the docstring).
+CONVERGED_FRACTION = 0.01
 
 #: ``IcpScene.refine_best`` runs this many of the widest stages for every starting pose ...
 SCREEN_AFTER = 2
@@ -231,17 +248,33 @@ def _facing(T: np.ndarray, model_points: np.ndarray, model_normals: np.ndarray |
     return model_points[facing] if np.count_nonzero(facing) >= 3 else model_points
 
 
-class _NearestScenePoint:
-    """Nearest-neighbour queries into a fixed cloud (Open3D's k-d tree search, built once)."""
+class _SceneSearch:
+    """The nearest point of a fixed cloud within a distance: a grid of cells as wide as the
+    distance when it is short against the cloud (under ``GRID_FRACTION`` of its extent),
+    else Open3D's k-d tree search (:mod:`stablepose.icp_kernels` says why); each structure is
+    built once, on first use."""
 
     def __init__(self, points: np.ndarray):
-        self._search = o3d.core.nns.NearestNeighborSearch(o3d.core.Tensor(points))
-        self._search.knn_index()
+        self.points = np.ascontiguousarray(points)
+        self._extent = float(np.ptp(self.points, axis=0).max())
+        self._tree = None
+        self._grids: dict[float, tuple] = {}
 
-    def query(self, queries: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """For each of ``queries`` (Q, 3): the squared distance (square metres) to and index
-        of its nearest point, ``(Q,) float64`` and ``(Q,) int64``."""
-        index, squared = self._search.knn_search(o3d.core.Tensor(queries), 1)
+    def query(self, queries: np.ndarray, distance: float) -> tuple[np.ndarray, np.ndarray]:
+        """For each of ``queries`` (Q, 3): the squared distance (m^2) to and index of its
+        nearest point, ``(Q,) float64`` and ``(Q,) int64``; a query with no point within
+        ``distance`` (metres) may get any farther point, or ``inf`` and -1."""
+        from stablepose.icp_kernels import build_grid, grid_nearest
+
+        if distance < GRID_FRACTION * self._extent:
+            cell = max(distance, self._extent / GRID_CELLS)
+            if cell not in self._grids:
+                self._grids[cell] = build_grid(self.points, cell)
+            return grid_nearest(queries, *self._grids[cell], cell, distance)
+        if self._tree is None:
+            self._tree = o3d.core.nns.NearestNeighborSearch(o3d.core.Tensor(self.points))
+            self._tree.knn_index()
+        index, squared = self._tree.knn_search(o3d.core.Tensor(queries), 1)
         return squared.numpy()[:, 0], index.numpy()[:, 0]
 
 
@@ -277,13 +310,10 @@ class IcpScene:
     def __init__(self, points, normals=None):
         self.points, self.normals = check_cloud(points, normals, "scene")
         with open3d_quiet_serial():
-            self._tree = _NearestScenePoint(self.points)
-            if len(self.points) <= MAX_SCENE_POINTS:
-                self._coarse_tree, self._coarse_points = self._tree, self.points
-            else:
-                self._coarse_points = self.points[_even_stride(len(self.points),
-                                                               MAX_SCENE_POINTS)]
-                self._coarse_tree = _NearestScenePoint(self._coarse_points)
+            self._search = _SceneSearch(self.points)
+            self._coarse_search = (self._search if len(self.points) <= MAX_SCENE_POINTS else
+                                   _SceneSearch(self.points[_even_stride(len(self.points),
+                                                                         MAX_SCENE_POINTS)]))
 
     def fit(self, T, model_points, model_normals=None,
             max_correspondence: float = 0.0025) -> tuple[float, float]:
@@ -304,7 +334,8 @@ class IcpScene:
         model, normals = check_cloud(model_points, model_normals, "model")
         distance = positive(max_correspondence, "max_correspondence")
         with open3d_quiet_serial():
-            squared, _ = self._tree.query(_moved(T, _facing(T, model, normals)))
+            squared, _ = self._search.query(_moved(T, _facing(T, model, normals)),
+                                            distance)
         inliers = squared[squared <= distance * distance]
         if len(inliers) == 0:
             return 0.0, 0.0
@@ -324,7 +355,8 @@ class IcpScene:
                 fine (a number for one stage); None means ``ICP_STAGES`` x ``diameter``.
             iterations: the most ICP iterations per stage; a stage also ends once an
                 iteration moves none of the model points it aligns more than
-                ``CONVERGED`` x ``diameter``.
+                ``CONVERGED`` x ``diameter`` or ``CONVERGED_FRACTION`` x the stage's
+                distance.
             method: error metric of the last stage (the coarse ones are point-to-point):
                 ``"point_to_plane"`` (needs the scene normals) or ``"point_to_point"``.
             diameter: object diameter in metres; None computes it from ``model_points``
@@ -413,22 +445,21 @@ class IcpScene:
             for k in stages:
                 distance, last = distances[k], k == len(distances) - 1
                 plane = last and method == "point_to_plane"
-                tree, target = ((self._tree, self.points) if last
-                                else (self._coarse_tree, self._coarse_points))
-                normals = self.normals if plane else target  # not read without ``plane``
+                search = self._search if last else self._coarse_search
+                normals = self.normals if plane else search.points  # read if ``plane``
                 for step in range(int(iterations)):
                     if step % CULL_EVERY == 0:
                         source = _facing(T, model, model_n)
                         if not last:
                             source = source[_even_stride(len(source), COARSE_MODEL_POINTS)]
                     moved = _moved(T, source)
-                    squared, partners = tree.query(moved)
-                    delta, motion, pairs = align_step(moved, squared, partners, target,
+                    squared, partners = search.query(moved, distance)
+                    delta, motion, pairs = align_step(moved, squared, partners, search.points,
                                                       normals, distance, plane)
                     if pairs < 3:
                         break
                     T = delta @ T
-                    if motion < CONVERGED * diameter:
+                    if motion < max(CONVERGED * diameter, CONVERGED_FRACTION * distance):
                         break
         return T
 

@@ -37,6 +37,21 @@ def test_fps_matches_brute_force():
         assert idx[b].tolist() == _fps_reference(pts[b].numpy(), 32, 5)
 
 
+@pytest.mark.parametrize("dtype", [torch.float32, torch.float64])
+def test_fps_compiled_path_is_the_torch_loop(dtype):
+    """On a CPU the compiled sampler picks the torch loop's indices, ties included (repeated
+    points, a cloud of one point repeated), for both float types and a seeded start."""
+    torch.manual_seed(1)
+    pts = torch.rand(6, 128, 3, dtype=dtype)
+    pts[:, 40:60] = pts[:, 7:8]           # ties between equally far points
+    pts[5] = 0.25                         # every distance 0
+    for kwargs in ({"start": 3}, {"seed": 11}):
+        compiled = farthest_point_sample(pts, 32, **kwargs)
+        assert compiled.dtype == torch.long
+        assert torch.equal(compiled, farthest_point_sample(pts, 32, reference_path=True,
+                                                           **kwargs))
+
+
 def test_fps_seeded_start_is_reproducible_and_distinct():
     pts = _cloud()
     a = farthest_point_sample(pts, 50, seed=7)

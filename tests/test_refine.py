@@ -301,3 +301,35 @@ def test_compiled_point_to_plane_falls_back_on_a_sliding_direction():
     point = align_step(ours, squared, partners, theirs, normals, 0.01, False)[0]
     np.testing.assert_allclose(plane, point, atol=1e-12)
     np.testing.assert_allclose(point[:3, 3], [0.003, 0.001, 0.002], atol=1e-12)
+
+
+@pytest.mark.parametrize("distance", [0.002, 0.01, 0.05])
+def test_grid_search_finds_the_nearest_point_within_the_distance(distance):
+    """The grid's answer is the brute-force nearest point whenever one lies within the
+    distance, and "none" (inf, -1) otherwise; queries far outside the grid find nothing;
+    the scene's search gives the k-d tree's answers within the distance."""
+    from scipy.spatial.distance import cdist
+
+    from stablepose.icp_kernels import build_grid, grid_nearest
+
+    rng = np.random.default_rng(5)
+    points = rng.uniform(-0.05, 0.05, (3000, 3)) * [1.0, 1.0, 0.2]
+    points[:10] = np.round(points[:10], 2)                    # on cell boundaries
+    queries = np.vstack([rng.uniform(-0.06, 0.06, (400, 3)), [[5.0, -5.0, 1e6]]])
+    cell = max(distance, 0.1 / refine.GRID_CELLS)
+    squared, index = grid_nearest(queries, *build_grid(points, cell), cell, distance)
+    gaps = cdist(queries, points, "sqeuclidean")
+    within = gaps.min(axis=1) <= distance ** 2
+    assert 0 < within.sum() < len(queries)
+    np.testing.assert_array_equal(index[within], gaps[within].argmin(axis=1))
+    np.testing.assert_allclose(squared[within], gaps[within].min(axis=1), rtol=1e-12)
+    assert np.all(np.isinf(squared[~within])) and np.all(index[~within] == -1)
+
+    search = refine._SceneSearch(points)
+    for d in (distance, 0.5):     # the grid, and the k-d tree for a wide distance
+        s, i = search.query(queries, d)
+        near = gaps.min(axis=1) <= d ** 2
+        np.testing.assert_array_equal(i[near], gaps[near].argmin(axis=1))
+        np.testing.assert_allclose(s[near], gaps[near].min(axis=1), rtol=1e-9)
+    assert bool(search._grids) == (distance < refine.GRID_FRACTION * np.ptp(points, 0).max())
+    assert search._tree is not None

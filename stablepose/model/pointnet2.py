@@ -34,7 +34,8 @@ def _check_points(points: torch.Tensor, name: str) -> None:
 
 @torch.no_grad()
 def farthest_point_sample(points: torch.Tensor, n_samples: int, start: int = 0,
-                          seed: int | None = None) -> torch.Tensor:
+                          seed: int | None = None, reference_path: bool = False
+                          ) -> torch.Tensor:
     """Indices of ``n_samples`` points chosen by farthest point sampling.
 
     The first sample is ``start`` (or, with ``seed``, a random index per cloud drawn from a
@@ -46,6 +47,8 @@ def farthest_point_sample(points: torch.Tensor, n_samples: int, start: int = 0,
         n_samples: S, with ``1 <= S <= N``.
         start: index of the first sample, used when ``seed`` is None.
         seed: if given, the first sample of each cloud is drawn at random with this seed.
+        reference_path: the torch loop on a CPU too (on other devices it is the only path;
+            on a CPU the compiled one, :mod:`stablepose.model.kernels`, is the default).
 
     Returns:
         (B, S) long indices into the N axis, distinct within each cloud.
@@ -61,6 +64,11 @@ def farthest_point_sample(points: torch.Tensor, n_samples: int, start: int = 0,
     else:
         gen = torch.Generator().manual_seed(seed)
         current = torch.randint(N, (B,), generator=gen).to(points.device)
+    if points.device.type == "cpu" and not reference_path:
+        from stablepose.model.kernels import farthest_points
+
+        return torch.from_numpy(farthest_points(points.detach().contiguous().numpy(),
+                                                n_samples, current.numpy()))
     batch = torch.arange(B, device=points.device)
     chosen = torch.empty(B, n_samples, dtype=torch.long, device=points.device)
     nearest = torch.full((B, N), float("inf"), dtype=points.dtype, device=points.device)
@@ -194,7 +202,8 @@ class SetAbstraction(nn.Module):
         self.mlps = nn.ModuleList(SharedMLP(in_channels + 3, m) for m in mlps)
         self.out_channels = sum(m.out_channels for m in self.mlps)
         self.reference_path = False
-        """True: gather the neighbours before the first layer (the earlier, slower path;
+        """True: gather the neighbours before the first layer and sample the centroids with
+        the torch loop on a CPU too (the earlier, slower path;
         kept for ``benchmarks/bench_train.py`` and its test until the ratio is recorded)."""
 
     def forward(self, xyz: torch.Tensor,
@@ -207,7 +216,8 @@ class SetAbstraction(nn.Module):
         if xyz.shape[1] < self.n_centroids:
             raise ValueError(f"xyz: set abstraction samples {self.n_centroids} centroids, "
                              f"found only {xyz.shape[1]} points")
-        centroids = index_points(xyz, farthest_point_sample(xyz, self.n_centroids))
+        centroids = index_points(xyz, farthest_point_sample(
+            xyz, self.n_centroids, reference_path=self.reference_path))
         idxs = [ball_query(xyz, centroids, radius, k)                   # (B, S, k) each
                 for radius, k in zip(self.radii, self.ks, strict=True)]
         if self.reference_path:
