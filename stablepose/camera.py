@@ -165,7 +165,7 @@ def project(points, camera: Camera) -> np.ndarray:
     return uvw[:, :2] / uvw[:, 2:3]
 
 
-def organized_normals(points, valid, max_depth_jump: float = 0.03):
+def organized_normals(points, valid, max_depth_jump: float = 0.03, compiled: bool = True):
     """Unit normals of an organized cloud from central differences, robust at depth edges.
 
     At each pixel the tangents are the differences to the left/right and up/down neighbours;
@@ -178,6 +178,8 @@ def organized_normals(points, valid, max_depth_jump: float = 0.03):
         valid: (H, W) bool.
         max_depth_jump: relative depth difference (fraction of z) above which two neighbours
             are taken to lie on different surfaces.
+        compiled: the one-pass compiled kernel (``stablepose.kernels.organized_normals``,
+            the same bits); False runs the numpy reference below.
 
     Returns:
         normals: (H, W, 3) float64, unit; NaN where no normal could be computed.
@@ -188,6 +190,10 @@ def organized_normals(points, valid, max_depth_jump: float = 0.03):
     if p.ndim != 3 or p.shape[2] != 3 or valid.shape != p.shape[:2]:
         raise ValueError(f"points/valid: expected (H, W, 3) and (H, W), found {p.shape} and "
                          f"{valid.shape}")
+    if compiled:
+        from stablepose import kernels
+
+        return kernels.organized_normals(np.ascontiguousarray(p), valid, float(max_depth_jump))
     p = np.where(valid[..., None], p, np.nan)
     z = p[..., 2]
 

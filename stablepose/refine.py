@@ -6,7 +6,7 @@ by ICP (Besl and McKay 1992; point-to-plane: Chen and Medioni 1992). Each iterat
 every (camera-facing) model point with its nearest scene point within the correspondence
 distance (Open3D's k-d tree search, ``open3d.core.nns``) and solves for the motion that best
 aligns the pairs: the closed forms of Open3D's ``TransformationEstimationPointToPoint`` /
-``...PointToPlane``, in one compiled pass over the pairs (:mod:`stablepose.icp_kernels`; the
+``...PointToPlane``, in one compiled pass over the pairs (:mod:`stablepose.kernels`; the
 Open3D calls need a point cloud and a pair list built for every iteration, which cost as much
 as the search: on 80 test crops, ICP 82 -> 64 ms an object, the same poses to 1e-13).
 The *model* is the source and the *scene* the target, so the result maps model to camera,
@@ -41,20 +41,20 @@ Three details matter for a partial view of a complete model:
   (PPF screens five hypotheses per crop, StablePose up to three, or six on its object
   fallback; see below): a k-d tree for the wide stages, and for the short distances of the
   fine stages and the fit scores a grid of cells as wide as the distance
-  (:mod:`stablepose.icp_kernels`; on 80 test crops ICP 1.43x faster than with the tree
+  (:mod:`stablepose.kernels`; on 80 test crops ICP 1.43x faster than with the tree
   alone, the same poses to 1e-13). The coarse
   stages search at most ``MAX_SCENE_POINTS`` scene points (an even stride through the crop's
   pixels) and align at most ``COARSE_MODEL_POINTS`` model points; the last stage and the
   fitness use every point, which keeps the precision. A stage ends after ``iterations`` or
-  once an iteration moves no aligned model point more than ``CONVERGED`` x the diameter (or,
-  in the wide stages, ``CONVERGED_FRACTION`` x the stage's distance: on the 406 validation
-  crops ADI recall after ICP 0.968 at 55 ms an object without it, 0.970 at 50 ms with 0.01,
-  0.963 and 0.966 at 42 and 37 ms with 0.02 and 0.03). On
+  once an iteration moves no aligned model point more than ``CONVERGED`` x the diameter. On
   the 300 test crops the `cpu` run shares with the classical peers, starting from its
   StablePose poses (same machine and load): ADI recall after ICP 0.947 at 52 ms an object
   with ``registration_icp`` (30 iterations a stage), 0.950 at 23 ms this way; on the 406
   validation crops 0.931 at 54 ms and 0.924 at 28 ms. Looser settings cost recall there:
   ``CONVERGED`` 3e-3 0.909, 100 coarse model points 0.911, 20 iterations a stage 0.914.
+  Also not kept: ending the wide stages once a step moves less than 1 % of their distance
+  (validation crops 0.970 at 50 ms against 0.968 at 55 ms, within a crop; on the 300 test
+  targets of ``benchmarks/bench_baselines.py`` it then lost two, 0.963 against 0.970).
 - **Screening several starts.** A crop often has several candidate poses (PPF's five
   best-voted, StablePose's route and head poses), and only the best fit is kept.
   :meth:`IcpScene.refine_best` runs the two widest stages for every start, then scores each
@@ -103,7 +103,7 @@ from stablepose.checks import integer, positive
 from stablepose.geometry import check_pose
 
 __all__ = ["ICP_STAGES", "MAX_SCENE_POINTS", "COARSE_MODEL_POINTS", "CULL_EVERY", "CONVERGED",
-           "CONVERGED_FRACTION", "SCREEN_AFTER", "SCREEN_MARGIN", "GRID_FRACTION", "GRID_CELLS",
+           "SCREEN_AFTER", "SCREEN_MARGIN", "GRID_FRACTION", "GRID_CELLS",
            "METHODS", "check_cloud", "cloud_diameter", "model_diameter", "open3d_quiet_serial",
            "IcpScene", "evaluate_fit", "refine_icp"]
 
@@ -126,10 +126,6 @@ CULL_EVERY = 5
 
 #: A stage ends once an iteration moves no model point more than this fraction of the diameter.
 CONVERGED = 1e-3
-
-#: ... or than this fraction of the stage's correspondence distance, whichever is larger: a
-#: wide stage only has to bring the pose into the next one's basin (see the docstring).
-CONVERGED_FRACTION = 0.01
 
 #: ``IcpScene.refine_best`` runs this many of the widest stages for every starting pose ...
 SCREEN_AFTER = 2
@@ -251,7 +247,7 @@ def _facing(T: np.ndarray, model_points: np.ndarray, model_normals: np.ndarray |
 class _SceneSearch:
     """The nearest point of a fixed cloud within a distance: a grid of cells as wide as the
     distance when it is short against the cloud (under ``GRID_FRACTION`` of its extent),
-    else Open3D's k-d tree search (:mod:`stablepose.icp_kernels` says why); each structure is
+    else Open3D's k-d tree search (:mod:`stablepose.kernels` says why); each structure is
     built once, on first use."""
 
     def __init__(self, points: np.ndarray):
@@ -264,7 +260,7 @@ class _SceneSearch:
         """For each of ``queries`` (Q, 3): the squared distance (m^2) to and index of its
         nearest point, ``(Q,) float64`` and ``(Q,) int64``; a query with no point within
         ``distance`` (metres) may get any farther point, or ``inf`` and -1."""
-        from stablepose.icp_kernels import build_grid, grid_nearest
+        from stablepose.kernels import build_grid, grid_nearest
 
         if distance < GRID_FRACTION * self._extent:
             cell = max(distance, self._extent / GRID_CELLS)
@@ -355,8 +351,7 @@ class IcpScene:
                 fine (a number for one stage); None means ``ICP_STAGES`` x ``diameter``.
             iterations: the most ICP iterations per stage; a stage also ends once an
                 iteration moves none of the model points it aligns more than
-                ``CONVERGED`` x ``diameter`` or ``CONVERGED_FRACTION`` x the stage's
-                distance.
+                ``CONVERGED`` x ``diameter``.
             method: error metric of the last stage (the coarse ones are point-to-point):
                 ``"point_to_plane"`` (needs the scene normals) or ``"point_to_point"``.
             diameter: object diameter in metres; None computes it from ``model_points``
@@ -439,7 +434,7 @@ class IcpScene:
                 diameter) -> np.ndarray:
         """``T`` after the ICP stages ``stages`` (indices into ``distances``); the last of
         ``distances`` is the fine one (every scene point, error metric ``method``)."""
-        from stablepose.icp_kernels import align_step
+        from stablepose.kernels import align_step
 
         with open3d_quiet_serial():
             for k in stages:
@@ -459,7 +454,7 @@ class IcpScene:
                     if pairs < 3:
                         break
                     T = delta @ T
-                    if motion < max(CONVERGED * diameter, CONVERGED_FRACTION * distance):
+                    if motion < CONVERGED * diameter:
                         break
         return T
 

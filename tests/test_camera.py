@@ -54,6 +54,24 @@ def test_normals_of_a_tilted_plane_and_an_occlusion_edge(cam):
                  atol=1e-9, what="foreground normals face the camera")
 
 
+def test_compiled_normals_are_the_numpy_paths_bits(cam):
+    """Occlusion edges, holes, NaN points inside ``valid``, one-sided and missing tangents:
+    the compiled kernel returns the numpy reference's normals and mask bit for bit."""
+    rng = np.random.default_rng(2)
+    rows, cols = np.mgrid[0:48, 0:64].astype(float)
+    depth = 0.8 + 0.1 * np.sin(cols / 7.0) + 0.05 * rows / 48
+    depth[10:30, 15:35] = 0.5 + 0.02 * rng.random((20, 20))          # a box in front
+    depth[rng.random(depth.shape) < 0.1] = 0.0                       # holes
+    pts, valid = depth_to_points(depth, cam)
+    valid[0, :] = True                                                # NaN points "valid"
+    pts[0, ::3] = np.nan
+    for jump in (0.03, 0.3):
+        compiled = organized_normals(pts, valid, jump)
+        reference = organized_normals(pts, valid, jump, compiled=False)
+        assert np.array_equal(compiled[1], reference[1]) and 0 < compiled[1].sum() < valid.sum()
+        assert np.array_equal(compiled[0], reference[0], equal_nan=True)
+
+
 def test_bad_input(cam):
     with pytest.raises(ValueError, match="depth"):
         depth_to_points(np.ones((10, 10)), cam)

@@ -254,7 +254,7 @@ def test_compiled_step_is_open3ds(plane):
     farther than the correspondence distance falls back to the point-to-point one."""
     import open3d as o3d
 
-    from stablepose.icp_kernels import align_step
+    from stablepose.kernels import align_step
 
     rng = np.random.default_rng(3)
     ours = rng.normal(size=(200, 3)) * 0.03
@@ -290,7 +290,7 @@ def test_compiled_step_is_open3ds(plane):
 def test_compiled_point_to_plane_falls_back_on_a_sliding_direction():
     """Pairs on one plane leave the in-plane motions free: the 6x6 system is singular and the
     step is the point-to-point one."""
-    from stablepose.icp_kernels import align_step
+    from stablepose.kernels import align_step
 
     rng = np.random.default_rng(4)
     ours = np.column_stack([rng.uniform(-0.02, 0.02, (100, 2)), np.zeros(100)])
@@ -310,7 +310,7 @@ def test_grid_search_finds_the_nearest_point_within_the_distance(distance):
     the scene's search gives the k-d tree's answers within the distance."""
     from scipy.spatial.distance import cdist
 
-    from stablepose.icp_kernels import build_grid, grid_nearest
+    from stablepose.kernels import build_grid, grid_nearest
 
     rng = np.random.default_rng(5)
     points = rng.uniform(-0.05, 0.05, (3000, 3)) * [1.0, 1.0, 0.2]

@@ -1,11 +1,21 @@
-"""Compiled (numba) kernels of ICP's two steps, for :mod:`stablepose.refine`.
+"""Compiled (numba) kernels of the geometric core around patch extraction: the normals of an
+organized cloud, for :mod:`stablepose.camera`, and ICP's two steps, for
+:mod:`stablepose.refine` (patch extraction's own are in :mod:`stablepose.patches.kernels`).
+
+**Organized normals.** :func:`organized_normals` is ``camera.organized_normals``' numpy path
+(the reference, ``compiled=False``) in one pass over the pixels, with the same arithmetic in
+the same order: the tests hold the two to the same bits. The numpy path makes a dozen
+full-image arrays (padding, differences, masks, cross products); on an object crop it was most
+of the time of cropping.
 
 **The search within a short distance.** :func:`build_grid` sorts the scene points into a
 uniform grid of cubic cells at least as wide as the distance (a counting sort, one pass), and
 :func:`grid_nearest` finds each query's nearest scene point within the distance among the 27
 cells around its own: exact, like a k-d tree, and cheaper when the distance is short (the
 fine ICP stages and the fit scores: a few points a cell). For a wide distance the cells hold
-hundreds of points each and the k-d tree is faster.
+hundreds of points each and the k-d tree is faster; smaller cells searched shell by shell,
+nearest first, were tried for the wide stages and were slower than the tree (on 80 test
+crops, ICP 65 against 61 ms an object with cells a quarter of the distance, 80 with half).
 
 **The step.** Given the model points at the current pose and each one's nearest scene
 point, one pass over the pairs within the correspondence distance sums what the closed-form
@@ -26,9 +36,53 @@ from __future__ import annotations
 import numba
 import numpy as np
 
-__all__ = ["build_grid", "grid_nearest", "align_step"]
+__all__ = ["organized_normals", "build_grid", "grid_nearest", "align_step"]
 
 _jit = numba.njit(cache=True, nogil=True)
+
+
+@_jit
+def organized_normals(p, valid, max_depth_jump):
+    """``camera.organized_normals`` of ``p`` (H, W, 3) float64 and ``valid`` (H, W) bool:
+    ``(normals (H, W, 3) float64 unit or NaN, ok (H, W) bool)``."""
+    H, W = valid.shape
+    normals = np.full((H, W, 3), np.nan)
+    ok = np.zeros((H, W), dtype=np.bool_)
+    t = np.empty((2, 3))          # the tangents across rows (0) and across columns (1)
+    for r in range(H):
+        for c in range(W):
+            if not valid[r, c]:
+                continue
+            z = p[r, c, 2]
+            tol = max_depth_jump * z
+            found = True
+            for axis in range(2):
+                ra, ca, rb, cb = (r + 1, c, r - 1, c) if axis == 0 else (r, c + 1, r, c - 1)
+                after = (ra < H and ca < W and valid[ra, ca]
+                         and abs(p[ra, ca, 2] - z) < tol)
+                before = rb >= 0 and cb >= 0 and valid[rb, cb] and abs(p[rb, cb, 2] - z) < tol
+                for a in range(3):
+                    if after and before:
+                        t[axis, a] = (p[ra, ca, a] - p[rb, cb, a]) / 2.0
+                    elif after:
+                        t[axis, a] = p[ra, ca, a] - p[r, c, a]
+                    elif before:
+                        t[axis, a] = -p[rb, cb, a] + p[r, c, a]
+                found = found and (after or before)
+            if not found:
+                continue
+            n0 = t[1, 1] * t[0, 2] - t[1, 2] * t[0, 1]
+            n1 = t[1, 2] * t[0, 0] - t[1, 0] * t[0, 2]
+            n2 = t[1, 0] * t[0, 1] - t[1, 1] * t[0, 0]
+            norm = np.sqrt(n0 * n0 + n1 * n1 + n2 * n2)
+            if not (np.isfinite(norm) and norm > 1e-12):
+                continue
+            n0, n1, n2 = n0 / norm, n1 / norm, n2 / norm
+            if n0 * p[r, c, 0] + n1 * p[r, c, 1] + n2 * p[r, c, 2] > 0:
+                n0, n1, n2 = -n0, -n1, -n2
+            normals[r, c, 0], normals[r, c, 1], normals[r, c, 2] = n0, n1, n2
+            ok[r, c] = True
+    return normals, ok
 
 
 @_jit
