@@ -36,7 +36,7 @@ from __future__ import annotations
 import numba
 import numpy as np
 
-__all__ = ["organized_normals", "build_grid", "grid_nearest", "align_step"]
+__all__ = ["organized_normals", "facing", "build_grid", "grid_nearest", "align_step"]
 
 _jit = numba.njit(cache=True, nogil=True)
 
@@ -83,6 +83,21 @@ def organized_normals(p, valid, max_depth_jump):
             normals[r, c, 0], normals[r, c, 1], normals[r, c, 2] = n0, n1, n2
             ok[r, c] = True
     return normals, ok
+
+
+@_jit
+def facing(T, points, normals):
+    """Which of the model ``points`` (M, 3) with outward ``normals`` (M, 3) face the camera
+    at pose ``T`` (4, 4) model-to-camera: ``(R n) . (R p + t) < 0``, (M,) bool."""
+    mask = np.empty(len(points), dtype=np.bool_)
+    for i in range(len(points)):
+        dot = 0.0
+        for a in range(3):
+            rn = T[a, 0] * normals[i, 0] + T[a, 1] * normals[i, 1] + T[a, 2] * normals[i, 2]
+            x = T[a, 0] * points[i, 0] + T[a, 1] * points[i, 1] + T[a, 2] * points[i, 2]
+            dot += rn * (x + T[a, 3])
+        mask[i] = dot < 0
+    return mask
 
 
 @_jit

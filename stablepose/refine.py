@@ -93,6 +93,7 @@ from other Python threads at the same time.
 from __future__ import annotations
 
 import contextlib
+import functools
 
 import numpy as np
 import open3d as o3d
@@ -237,9 +238,11 @@ def _moved(T: np.ndarray, points: np.ndarray) -> np.ndarray:
 
 def _facing(T: np.ndarray, model_points: np.ndarray, model_normals: np.ndarray | None):
     """The model points that face the camera at pose ``T`` (all of them without normals)."""
+    from stablepose import kernels
+
     if model_normals is None:
         return model_points
-    facing = np.einsum("ij,ij->i", model_normals @ T[:3, :3].T, _moved(T, model_points)) < 0
+    facing = kernels.facing(T, model_points, model_normals)
     # A pose that shows (almost) nothing, e.g. behind the camera, keeps every point.
     return model_points[facing] if np.count_nonzero(facing) >= 3 else model_points
 
@@ -274,11 +277,14 @@ class _SceneSearch:
         return squared.numpy()[:, 0], index.numpy()[:, 0]
 
 
+@functools.lru_cache(maxsize=4096)
 def _even_stride(count: int, at_most: int) -> np.ndarray:
-    """Indices of at most ``at_most`` of ``count`` items, evenly spread (all when fewer)."""
-    if count <= at_most:
-        return np.arange(count)
-    return np.linspace(0, count - 1, at_most).round().astype(int)
+    """Indices of at most ``at_most`` of ``count`` items, evenly spread (all when fewer);
+    cached, read-only (ICP asks for the same few counts every few iterations)."""
+    index = (np.arange(count) if count <= at_most
+             else np.linspace(0, count - 1, at_most).round().astype(int))
+    index.setflags(write=False)
+    return index
 
 
 def _check_method(method: str, normals) -> None:
