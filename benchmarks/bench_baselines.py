@@ -10,8 +10,9 @@ from its route's and heads' poses, as ``experiments.evaluate_run(..., icp=True)`
 and FPFH + RANSAC + ICP (as ``experiments.evaluate_classical``), on the same targets and
 detections (ground-truth visible masks), one thread each; the three take turns frame by frame,
 so that a change of load on the machine falls on all of them. Times include the crop and
-exclude the peers' per-object training and the loading of the compiled patch and ICP kernels
-(done before any timing). ADI recall as the experiments count it (ADI < 0.1 d against
+exclude the peers' per-object training and the loading of the compiled kernels (StablePose's
+first estimate, untimed, loads those every method uses: ``StablePoseEstimator.
+estimate_batch``). ADI recall as the experiments count it (ADI < 0.1 d against
 ``experiments.MODEL_POINTS`` model points; a failure counts as wrong). The script prints each
 method's recall and time per object, the time as a multiple of StablePose + ICP's, and
 StablePose + ICP's time per stage (crop, patches, groups, network, averaging, ICP).
@@ -149,8 +150,6 @@ def bench_split(data, checkpoint, n: int, seed: int, progress: bool) -> None:
     from stablepose.data.bop import BopDataset
     from stablepose.data.samples import crop_object
     from stablepose.inference import StablePoseEstimator
-    from stablepose.patches import extract_patches
-    from stablepose.refine import IcpScene
 
     torch.set_num_threads(1)
     cv2.setNumThreads(1)
@@ -168,9 +167,6 @@ def bench_split(data, checkpoint, n: int, seed: int, progress: bool) -> None:
              "fpfh": EstimatorCache(lambda obj: FPFHEstimator(*clouds[obj],
                                                               diameter=diameter[obj]))}
     stablepose = StablePoseEstimator(checkpoint)
-    extract_patches(np.ones((40, 40, 3)))          # loads (or compiles) the patch kernels
-    plate = np.stack(np.meshgrid(np.arange(5.0), np.arange(5.0), [0.0]), -1).reshape(-1, 3)
-    IcpScene(plate / 100, np.tile([0.0, 0.0, 1.0], (25, 1))).refine(np.eye(4), plate / 100)
     correct = {name: [] for name, _ in SPLIT_METHODS}
     seconds = {name: [] for name, _ in SPLIT_METHODS}
     stages: dict[str, list] = {}

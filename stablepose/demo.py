@@ -231,11 +231,8 @@ def run_demo(seed: int = 0, out="stablepose_demo", checkpoint=None, icp: bool = 
     infos = [object_info(p) for p in used]
     points = [sample_surface(p.mesh, N_MODEL_POINTS, seed=0) for p in used]
     masks = [inst.mask_visib for inst in scene.instances]  # ground truth as the detector
-    requests = _requests(scene.depth, scene.camera, masks, infos, points, icp)
-    # The first call loads the compiled kernels (on a fresh install it compiles them, seconds):
-    # kept out of the per-object times.
-    estimator.estimate_batch(requests[:1])
-    estimates = estimator.estimate_batch(requests)
+    estimates = estimator.estimate_batch(_requests(scene.depth, scene.camera, masks, infos,
+                                                   points, icp))
     objects = []
     for k, (inst, part, info, pts, est) in enumerate(zip(scene.instances, used, infos, points,
                                                          estimates, strict=True)):

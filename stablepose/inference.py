@@ -309,12 +309,20 @@ class StablePoseEstimator:
             requests: dicts with the arguments of :meth:`estimate` (``depth``, ``camera``,
                 ``mask``, ``object_info``, optional ``model_points``/``model_normals``).
             icp: refine with ICP; None uses the estimator's setting.
+
+        The process's first call (with and without ICP each) estimates its first request
+        once more, untimed and discarded: that loads the compiled kernels (patches, normals,
+        sampling, ICP; on a fresh install it compiles them, seconds), so that no estimate's
+        ``seconds`` include them.
         """
         from stablepose.patches import extract_patches
         from stablepose.prepare import PrepareSettings, record_from_sample, sample_rng
         from stablepose.train import BASELINES
 
         icp = self.icp if icp is None else bool(icp)
+        if requests and icp not in _KERNELS_LOADED:
+            _KERNELS_LOADED.add(icp)
+            self.estimate_batch(requests[:1], icp=icp)
 
         settings = PrepareSettings(**self.config.prepare_settings_kwargs())
         results: list[PoseEstimate | None] = []
@@ -512,6 +520,10 @@ class StablePoseEstimator:
         estimate.T_m2c, estimate.refined, estimate.refined_from = T, True, list(starts)[best]
         return estimate
 
+
+_KERNELS_LOADED: set[bool] = set()
+"""The ICP settings (True, False) :meth:`StablePoseEstimator.estimate_batch` has loaded the
+compiled kernels for in this process."""
 
 #: The keys every estimate request must have.
 REQUEST_KEYS = ("depth", "camera", "mask", "object_info")

@@ -107,6 +107,25 @@ def test_estimate_pose_end_to_end(estimator, test_frames):
     assert_close(single.patch_poses, results[0].patch_poses, atol=1e-5, what="patch poses")
 
 
+def test_the_first_call_loads_the_kernels_untimed_once(estimator, test_frames, monkeypatch):
+    """The process's first call estimates its first request once more before the timed
+    estimates (so that loading the compiled kernels falls on no estimate's seconds); later
+    calls do not, and the poses are those of a call without it."""
+    ds, frames = test_frames
+    requests = _requests(ds, frames)[:2]
+    observed = []
+    real_observe = inference.StablePoseEstimator._observe
+    monkeypatch.setattr(inference, "_KERNELS_LOADED", set())
+    monkeypatch.setattr(inference.StablePoseEstimator, "_observe",
+                        lambda self, req: observed.append(req) or real_observe(self, req))
+    first = estimator.estimate_batch(requests)
+    assert len(observed) == 3 and observed[0] is requests[0]
+    again = estimator.estimate_batch(requests)
+    assert len(observed) == 5
+    for a, b in zip(first, again, strict=True):
+        assert np.array_equal(a.T_m2c, b.T_m2c)
+
+
 def test_estimate_pose_returns_the_patch_poses(estimator, test_frames):
     ds, frames = test_frames
     results = estimator.estimate_batch(_requests(ds, frames))

@@ -311,18 +311,24 @@ def test_dense_point_loss_is_add_for_asymmetric_and_closest_point_for_symmetric(
             assert loss < 0.25 * float(add[b])
 
 
-def test_single_batch_overfits():
-    batch, targets = make_batch(seed=3)
-    torch.manual_seed(0)
-    net = StablePoseNet(PROFILE).train()
+def _fit(net, batch, targets, steps: int) -> list[float]:
+    """Adam (lr 3e-3) on one batch for ``steps`` steps; the loss before each step."""
     opt = torch.optim.Adam(net.parameters(), lr=3e-3)
     history = []
-    for _ in range(150):
+    for _ in range(steps):
         opt.zero_grad()
         loss, _ = stablepose_loss(net(batch), batch, targets)
         loss.backward()
         opt.step()
         history.append(loss.item())
+    return history
+
+
+def test_single_batch_overfits():
+    batch, targets = make_batch(seed=3)
+    torch.manual_seed(0)
+    net = StablePoseNet(PROFILE).train()
+    history = _fit(net, batch, targets, 150)
     assert all(np.isfinite(history))
     assert history[-1] < history[0] / 10, history[::10]
 
@@ -457,14 +463,7 @@ def test_6d_heads_start_at_the_identity_and_learn(data):
     assert (out.group_quat - identity).abs().max() < 0.05
     assert (out.object_quat - identity).abs().max() < 0.05
     net.train()
-    opt = torch.optim.Adam(net.parameters(), lr=3e-3)
-    history = []
-    for _ in range(100):
-        opt.zero_grad()
-        loss, _ = stablepose_loss(net(batch), batch, targets)
-        loss.backward()
-        opt.step()
-        history.append(loss.item())
+    history = _fit(net, batch, targets, 100)
     assert history[-1] < history[0] / 5, history[::10]
     with pytest.raises(ValueError, match="rotation"):
         StablePoseNet(PROFILE, rotation="euler")
