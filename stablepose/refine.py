@@ -311,11 +311,11 @@ class IcpScene:
 
     def __init__(self, points, normals=None):
         self.points, self.normals = check_cloud(points, normals, "scene")
-        with open3d_quiet_serial():
-            self._search = _SceneSearch(self.points)
-            self._coarse_search = (self._search if len(self.points) <= MAX_SCENE_POINTS else
-                                   _SceneSearch(self.points[_even_stride(len(self.points),
-                                                                         MAX_SCENE_POINTS)]))
+        # Built on first use, inside the Open3D calls' open3d_quiet_serial().
+        self._search = _SceneSearch(self.points)
+        self._coarse_search = (self._search if len(self.points) <= MAX_SCENE_POINTS else
+                               _SceneSearch(self.points[_even_stride(len(self.points),
+                                                                     MAX_SCENE_POINTS)]))
 
     def fit(self, T, model_points, model_normals=None,
             max_correspondence: float = 0.0025) -> tuple[float, float]:
