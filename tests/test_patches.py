@@ -24,6 +24,7 @@ from stablepose.patches import (
     extract_patches_unorganized,
     labels_from_patches,
 )
+from stablepose.patches.organized import cell_statistics
 
 CAMERA = Camera.tless_primesense()
 POSES_PER_PART = 2
@@ -254,6 +255,28 @@ def test_nan_points_never_join_a_patch(compiled):
     assert len(patches) == 1 and patches[0].kind == "plane"
     assert np.all(np.isfinite(patches[0].points))
     assert patches[0].size > 0.8 * 96 * 128
+
+
+def test_depth_at_or_below_zero_never_joins_a_patch_on_either_path():
+    """Pixels marked valid with z = 0, z < 0 or z = NaN (the compiled kernels screen depth
+    themselves, the numpy path before its first step): the same patches on both paths, none
+    of those pixels in one, and an image of such pixels alone gives no cells."""
+    rows, cols = np.mgrid[0:96, 0:128].astype(np.float64)
+    camera = Camera.from_intrinsics(500.0, 500.0, 64.0, 48.0, 128, 96)
+    pts, _ = depth_to_points(0.6 + 0.001 * rows, camera)
+    rng = np.random.default_rng(1)
+    bad = rng.random((96, 128)) < 0.05
+    pts[bad, 2] = rng.choice([0.0, -0.6, np.nan], int(bad.sum()))
+    valid = np.ones((96, 128), dtype=bool)
+    compiled = extract_patches(pts, valid)
+    _assert_same_patches(compiled, extract_patches(pts, valid, compiled=False))
+    assert len(compiled) == 1 and compiled[0].size > 0.8 * 96 * 128
+    assert not np.isin(compiled[0].pixels, np.flatnonzero(bad)).any()
+    assert np.all(compiled[0].points[:, 2] > 0)
+    flat = np.zeros((96, 128, 3))
+    for compiled_path in (True, False):
+        assert cell_statistics(flat, valid, compiled=compiled_path) is None
+        assert extract_patches(flat, valid, compiled=compiled_path) == []
 
 
 def test_patch_rejects_incomplete_models():

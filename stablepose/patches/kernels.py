@@ -1,8 +1,9 @@
 """Compiled (numba) kernels for the per-pixel stages of :mod:`stablepose.patches.organized`.
 
 Each kernel does in one pass over the image what the numpy path does in several full-image
-array operations: the cell sums and depth-jump test (step 1), the pixel assignment (step 6)
-and the grouping of labelled pixels and their points by patch. They compute the same
+array operations: the depth screen (``z > 0``) inside every kernel, the cell sums and
+depth-jump test (step 1), and the pixel assignment (step 6) together with the grouping of the
+labelled pixels and their points by patch. They compute the same
 quantities in the same way (the numpy path stays the reference, and the tests hold the two to
 the same labels); only the order of floating-point summation differs. Compiled on first use
 and cached on disk (``cache=True``), so a later process loads them in milliseconds.
@@ -14,7 +15,7 @@ from __future__ import annotations
 import numba
 import numpy as np
 
-__all__ = ["cell_fits", "compatible_components", "assign_labels", "group_pixels"]
+__all__ = ["cell_fits", "compatible_components", "any_usable", "assign_labels", "label_pixels"]
 
 _jit = numba.njit(cache=True, nogil=True)
 
@@ -24,12 +25,13 @@ def cell_fits(p, valid, c, stride, depth_jump, min_count):
     """Step 1's statistics and plane fit of every ``c x c`` cell, on pixels ``stride`` apart.
 
     Args:
-        p: (gh c, gw c, 3) float64 points; valid: (gh c, gw c) bool.
+        p: (gh c, gw c, 3) float64 points; valid: (gh c, gw c) bool; a pixel is used where
+            it is valid and its ``z > 0`` (the kernels screen depth themselves).
         c, stride: cell side and statistics stride, pixels; depth_jump: relative jump limit;
         min_count: valid strided pixels a usable cell needs.
 
     Returns:
-        ``count`` (C,) float64 valid strided pixels; ``s1`` (C, 3) and ``s2`` (C, 3, 3) their
+        ``count`` (C,) float64 usable strided pixels; ``s1`` (C, 3) and ``s2`` (C, 3, 3) their
         sums of points and outer products; ``usable`` (C,) bool: ``count >= min_count``,
         finite sums and no jump ``|dz| > depth_jump z`` between neighbours along the cell's
         middle row or column (every pixel, valid or not); and for usable cells ``mean``
@@ -54,7 +56,7 @@ def cell_fits(p, valid, c, stride, depth_jump, min_count):
             xx = xy = xz = yy = yz = zz = 0.0
             for r in range(r0, r0 + c, stride):
                 for q in range(c0, c0 + c, stride):
-                    if valid[r, q]:
+                    if _usable(p, valid, r, q):
                         x, y, z = p[r, q, 0], p[r, q, 1], p[r, q, 2]
                         n += 1
                         x0 += x
@@ -125,12 +127,69 @@ def _smallest_eig(a00, a11, a22, a01, a02, a12):
 
 
 @_jit
+def _usable(p, valid, r, q):
+    """A pixel joins the statistics and the patches: ``valid`` and ``z > 0`` (NaN fails)."""
+    return valid[r, q] and p[r, q, 2] > 0
+
+
+@_jit
+def any_usable(p, valid):
+    """Whether any pixel is usable (``valid`` and ``z > 0``); stops at the first one."""
+    for r in range(valid.shape[0]):
+        for q in range(valid.shape[1]):
+            if _usable(p, valid, r, q):
+                return True
+    return False
+
+
+@_jit
+def _nearest_model(x, y, z, candidates, m, is_plane, normal, offset, axis_point, axis_dir,
+                   radius, tolerance):
+    """The first of ``candidates[:m]`` nearest to ``(x, y, z)`` within ``tolerance``, or -1."""
+    best, label = tolerance, -1
+    for i in range(m):
+        k = candidates[i]
+        if is_plane[k]:
+            d = abs(x * normal[k, 0] + y * normal[k, 1] + z * normal[k, 2] - offset[k])
+        else:
+            vx, vy, vz = x - axis_point[k, 0], y - axis_point[k, 1], z - axis_point[k, 2]
+            t = vx * axis_dir[k, 0] + vy * axis_dir[k, 1] + vz * axis_dir[k, 2]
+            vx -= t * axis_dir[k, 0]
+            vy -= t * axis_dir[k, 1]
+            vz -= t * axis_dir[k, 2]
+            d = abs(np.sqrt(vx * vx + vy * vy + vz * vz) - radius[k])
+        if d < best:                                     # NaN never wins
+            best, label = d, k
+    return label
+
+
+@_jit
+def _near_models(cell_label, near):
+    """Per cell, the models a border-band pixel may join: ``(C, K)`` int64 and their number
+    ``(C,)`` (zero for interior cells and cells near no region)."""
+    gh, gw = cell_label.shape
+    K = near.shape[0]
+    candidates = np.empty((gh * gw, K), dtype=np.int64)
+    n_candidates = np.zeros(gh * gw, dtype=np.int64)
+    for gi in range(gh):
+        for gj in range(gw):
+            if cell_label[gi, gj] >= 0:
+                continue
+            cell = gi * gw + gj
+            for k in range(K):
+                if near[k, gi, gj]:
+                    candidates[cell, n_candidates[cell]] = k
+                    n_candidates[cell] += 1
+    return candidates, n_candidates
+
+
+@_jit
 def assign_labels(p, valid, c, cell_label, near, is_plane, normal, offset, axis_point, axis_dir,
                   radius, pixel_k, sigma_coeff, sigma_margin):
     """Step 6's pixel labels ``(gh c, gw c)`` int32 (-1: none).
 
     Args:
-        p, valid, c: as for :func:`cell_sums`.
+        p, valid, c: as for :func:`cell_fits`.
         cell_label: (gh, gw) int32, the model whose interior holds the cell, -1 if none.
         near: (K, gh, gw) bool, cells on or next to model ``k``'s region.
         is_plane: (K,) bool; normal (K, 3), offset (K,) for planes; axis_point (K, 3),
@@ -138,104 +197,85 @@ def assign_labels(p, valid, c, cell_label, near, is_plane, normal, offset, axis_
         pixel_k, sigma_coeff, sigma_margin: the tolerance ``pixel_k (sigma_coeff z^2 +
             sigma_margin)``.
 
-    An interior cell's valid pixels take its label. A border-band cell (near a region, held
-    by none) gives each valid pixel the nearest near model within the tolerance (first on
-    ties); other pixels get -1.
-
-    Returns:
-        ``labels`` and ``counts`` (K,) int64, the pixels of each label.
+    An interior cell's usable pixels (``valid`` and ``z > 0``) take its label. A border-band
+    cell (near a region, held by none) gives each usable pixel the nearest near model within
+    the tolerance (first on ties); other pixels get -1.
     """
     gh, gw = cell_label.shape
-    K = near.shape[0]
+    candidates, n_candidates = _near_models(cell_label, near)
     labels = np.full(p.shape[:2], -1, dtype=np.int32)
-    counts = np.zeros(K, dtype=np.int64)
-    models = np.empty(K, dtype=np.int64)
-    for gi in range(gh):
+    for r in range(gh * c):
+        gi = r // c
         for gj in range(gw):
-            r0, c0 = gi * c, gj * c
-            own = cell_label[gi, gj]
-            if own >= 0:
-                n = 0
-                for r in range(r0, r0 + c):
-                    for q in range(c0, c0 + c):
-                        if valid[r, q]:
-                            labels[r, q] = own
-                            n += 1
-                counts[own] += n
+            own, cell = cell_label[gi, gj], gi * gw + gj
+            m = n_candidates[cell]
+            if own < 0 and m == 0:
                 continue
-            m = 0
-            for k in range(K):
-                if near[k, gi, gj]:
-                    models[m] = k
-                    m += 1
-            if m == 0:
-                continue
-            for r in range(r0, r0 + c):
-                for q in range(c0, c0 + c):
-                    if not valid[r, q]:
-                        continue
-                    x, y, z = p[r, q, 0], p[r, q, 1], p[r, q, 2]
-                    best = pixel_k * (sigma_coeff * z * z + sigma_margin)
-                    label = -1
-                    for i in range(m):
-                        k = models[i]
-                        if is_plane[k]:
-                            d = abs(x * normal[k, 0] + y * normal[k, 1] + z * normal[k, 2]
-                                    - offset[k])
-                        else:
-                            vx, vy, vz = (x - axis_point[k, 0], y - axis_point[k, 1],
-                                          z - axis_point[k, 2])
-                            t = vx * axis_dir[k, 0] + vy * axis_dir[k, 1] + vz * axis_dir[k, 2]
-                            vx -= t * axis_dir[k, 0]
-                            vy -= t * axis_dir[k, 1]
-                            vz -= t * axis_dir[k, 2]
-                            d = abs(np.sqrt(vx * vx + vy * vy + vz * vz) - radius[k])
-                        if d < best:                  # NaN never wins
-                            best = d
-                            label = k
-                    labels[r, q] = label
-                    if label >= 0:
-                        counts[label] += 1
-    return labels, counts
+            for q in range(gj * c, gj * c + c):
+                if not _usable(p, valid, r, q):
+                    continue
+                if own >= 0:
+                    labels[r, q] = own
+                else:
+                    z = p[r, q, 2]
+                    labels[r, q] = _nearest_model(
+                        p[r, q, 0], p[r, q, 1], z, candidates[cell], m, is_plane, normal,
+                        offset, axis_point, axis_dir, radius,
+                        pixel_k * (sigma_coeff * z * z + sigma_margin))
+    return labels
 
 
 @_jit
-def group_pixels(labels, counts, p, height, width):
-    """Pixels and points of each label in the top-left ``(height, width)`` of ``labels``.
+def label_pixels(p, valid, c, height, width, cell_label, near, is_plane, normal, offset,
+                 axis_point, axis_dir, radius, pixel_k, sigma_coeff, sigma_margin):
+    """Step 6 and the grouping by patch in one pass: every model's pixels and their points.
 
-    Args:
-        labels: (H', W') int32, -1 for none; counts: (K,) int64, the pixels of each label
-            (all inside the top-left ``(height, width)``); p: (H', W', 3) points.
+    The labels of :func:`assign_labels` (same arguments; ``height, width``: the image
+    before padding), never written as an image: each labelled pixel goes straight to its
+    model's run, in raster order. A model's run is sized for every pixel of its interior
+    and border-band cells (pages never written are never allocated).
 
-    Returns ``start`` (K + 1,) int64, ``pixels`` (N,) int64 flat indices ``row * width + col``
-    in increasing order within each label, and ``points`` (N, 3) float64: label ``k`` owns
-    ``pixels[start[k]:start[k + 1]]``. Write positions are kept per run of equal labels along
-    a row (a per-pixel update of a table in memory serialises on it).
+    Returns ``start`` (K,) int64, ``stop`` (K,) int64, ``pixels`` (N,) int64 flat indices
+    ``row * width + col`` and ``points`` (N, 3) float64: model ``k`` owns
+    ``pixels[start[k]:stop[k]]``, increasing.
     """
-    K = counts.shape[0]
-    start = np.zeros(K + 1, dtype=np.int64)
-    for k in range(K):
-        start[k + 1] = start[k] + counts[k]
-    fill = start[:K].copy()
-    pixels = np.empty(start[K], dtype=np.int64)
-    points = np.empty((start[K], 3))
+    gh, gw = cell_label.shape
+    K = near.shape[0]
+    candidates, n_candidates = _near_models(cell_label, near)
+    capacity = np.zeros(K, dtype=np.int64)
+    for cell in range(gh * gw):
+        own = cell_label[cell // gw, cell % gw]
+        if own >= 0:
+            capacity[own] += c * c
+        for i in range(n_candidates[cell]):
+            capacity[candidates[cell, i]] += c * c
+    start = np.zeros(K, dtype=np.int64)
+    for k in range(1, K):
+        start[k] = start[k - 1] + capacity[k - 1]
+    stop = start.copy()
+    total = start[K - 1] + capacity[K - 1] if K else 0
+    pixels = np.empty(total, dtype=np.int64)
+    points = np.empty((total, 3))
     for r in range(height):
-        cur, i = -1, 0
-        for q in range(width):
-            k = labels[r, q]
-            if k != cur:
-                if cur >= 0:
-                    fill[cur] = i
-                cur = k
+        gi = r // c
+        for gj in range(gw):
+            own, cell = cell_label[gi, gj], gi * gw + gj
+            m = n_candidates[cell]
+            if own < 0 and m == 0:
+                continue
+            for q in range(gj * c, min(gj * c + c, width)):
+                if not _usable(p, valid, r, q):
+                    continue
+                x, y, z = p[r, q, 0], p[r, q, 1], p[r, q, 2]
+                k = own if own >= 0 else _nearest_model(
+                    x, y, z, candidates[cell], m, is_plane, normal, offset, axis_point,
+                    axis_dir, radius, pixel_k * (sigma_coeff * z * z + sigma_margin))
                 if k >= 0:
-                    i = fill[k]
-            if k >= 0:
-                pixels[i] = r * width + q
-                points[i, 0], points[i, 1], points[i, 2] = p[r, q, 0], p[r, q, 1], p[r, q, 2]
-                i += 1
-        if cur >= 0:
-            fill[cur] = i
-    return start, pixels, points
+                    i = stop[k]
+                    pixels[i] = r * width + q
+                    points[i, 0], points[i, 1], points[i, 2] = x, y, z
+                    stop[k] = i + 1
+    return start, stop, pixels, points
 
 
 @_jit

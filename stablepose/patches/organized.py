@@ -188,21 +188,27 @@ def depth_sigma(z, params: PatchParams) -> np.ndarray:
     return params.sigma_coeff * np.square(z) + params.sigma_margin
 
 
-def _check_input(points, valid) -> tuple[np.ndarray, np.ndarray]:
+def _check_input(points, valid, screen: bool = True) -> tuple[np.ndarray, np.ndarray]:
+    """The points as float64 and the pixels to use: ``valid`` (default all) and, with
+    ``screen``, ``z > 0``. The compiled kernels screen depth themselves, in the passes they
+    make anyway, so the compiled path leaves it to them (``screen=False``)."""
     p = np.asarray(points, dtype=np.float64)
     if p.ndim != 3 or p.shape[2] != 3:
         raise ValueError(f"points: expected an organized cloud (H, W, 3), found shape {p.shape}")
+    if valid is not None:
+        v = np.asarray(valid)
+        if v.shape != p.shape[:2]:
+            raise ValueError(f"valid: expected shape {p.shape[:2]} (the points' H, W), "
+                             f"found {v.shape}")
+    if not screen:
+        return p, (np.ones(p.shape[:2], dtype=bool) if valid is None
+                   else np.asarray(v, dtype=bool))
     # Only z is screened here (one cheap pass). A pixel with a non-finite x or y makes its
     # cell's sums non-finite, so the cell is never usable, and its distance to any model is
     # NaN, so it is never assigned: it cannot end up in a patch either way.
     with np.errstate(invalid="ignore"):
         finite = p[..., 2] > 0
-    if valid is None:
-        return p, finite
-    v = np.asarray(valid)
-    if v.shape != p.shape[:2]:
-        raise ValueError(f"valid: expected shape {p.shape[:2]} (the points' H, W), found {v.shape}")
-    return p, np.logical_and(finite, v, out=finite)
+    return p, finite if valid is None else np.logical_and(finite, v, out=finite)
 
 
 @dataclass
@@ -635,11 +641,11 @@ def _model_distance(kind: str, model: dict, pts: np.ndarray) -> np.ndarray:
     return cylinder_distance(pts, model["axis_point"], model["axis_dir"], model["radius"])
 
 
-def _assign_pixels(p: np.ndarray, valid: np.ndarray, cells: _Cells, models: list,
-                   params: PatchParams, compiled: bool) -> np.ndarray:
-    """Pixel labels ``(H, W)`` int32 (-1: none): whole interior cells plus refined borders;
-    with the pixel count of each label when ``compiled`` (else None)."""
-    gh, gw, c = cells.gh, cells.gw, cells.size
+def _label_inputs(cells: _Cells, models: list) -> tuple[np.ndarray, np.ndarray]:
+    """Step 6's cell layout: ``cell_label (gh, gw)`` int32, the model whose region holds the
+    cell in its interior (-1: none), and ``near (K, gh, gw)`` bool, the cells on or next to
+    each model's region (a cell near a region and interior to none is in the border band)."""
+    gh, gw = cells.gh, cells.gw
     region = np.zeros((len(models), gh, gw), dtype=bool)
     for k, (_, idx, _) in enumerate(models):
         region[k].flat[idx] = True
@@ -649,30 +655,44 @@ def _assign_pixels(p: np.ndarray, valid: np.ndarray, cells: _Cells, models: list
     cell_label = np.full((gh, gw), -1, dtype=np.int32)
     for k in range(len(models)):
         cell_label[interior[k]] = k
-    # Border band: cells next to or on a region's edge that no region holds in its interior.
-    near = ndimage.binary_dilation(region, struct)
+    return cell_label, ndimage.binary_dilation(region, struct)
+
+
+def _kernel_models(models: list) -> tuple:
+    """The models as the kernels read them: ``is_plane (K,)``, ``normal (K, 3)``, ``offset
+    (K,)``, ``axis_point (K, 3)``, ``axis_dir (K, 3)``, ``radius (K,)`` (rows of the other kind
+    zero)."""
+    K = len(models)
+    is_plane = np.array([kind == "plane" for kind, _, _ in models])
+    normal, axis_point, axis_dir = np.zeros((K, 3)), np.zeros((K, 3)), np.zeros((K, 3))
+    offset, radius = np.zeros(K), np.zeros(K)
+    for k, (kind, _, model) in enumerate(models):
+        if kind == "plane":
+            normal[k], offset[k] = model["normal"], model["offset"]
+        else:
+            axis_point[k], axis_dir[k], radius[k] = (model["axis_point"], model["axis_dir"],
+                                                     model["radius"])
+    return is_plane, normal, offset, axis_point, axis_dir, radius
+
+
+def _assign_pixels(p: np.ndarray, valid: np.ndarray, cells: _Cells, models: list,
+                   params: PatchParams, compiled: bool) -> np.ndarray:
+    """Pixel labels ``(gh c, gw c)`` int32 (-1: none): whole interior cells plus refined
+    borders."""
+    c = cells.size
+    cell_label, near = _label_inputs(cells, models)
     if compiled:
         from stablepose.patches import kernels
 
-        K = len(models)
-        is_plane = np.array([kind == "plane" for kind, _, _ in models])
-        normal, axis_point, axis_dir = np.zeros((K, 3)), np.zeros((K, 3)), np.zeros((K, 3))
-        offset, radius = np.zeros(K), np.zeros(K)
-        for k, (kind, _, model) in enumerate(models):
-            if kind == "plane":
-                normal[k], offset[k] = model["normal"], model["offset"]
-            else:
-                axis_point[k], axis_dir[k] = model["axis_point"], model["axis_dir"]
-                radius[k] = model["radius"]
-        return kernels.assign_labels(p, valid, c, cell_label, near, is_plane, normal, offset,
-                                     axis_point, axis_dir, radius, params.pixel_k,
-                                     params.sigma_coeff, params.sigma_margin)
+        return kernels.assign_labels(p, valid, c, cell_label, near, *_kernel_models(models),
+                                     params.pixel_k, params.sigma_coeff, params.sigma_margin)
+    gh, gw = cells.gh, cells.gw
     labels = np.where(valid.reshape(gh, c, gw, c),
                       cell_label[:, None, :, None], np.int32(-1))
     band = near.any(axis=0) & (cell_label < 0)
     br, bc = np.nonzero(band)
     if br.size == 0:
-        return labels.reshape(valid.shape), None
+        return labels.reshape(valid.shape)
     pts = p.reshape(gh, c, gw, c, 3)[br, :, bc]            # (B, c, c, 3)
     ok = valid.reshape(gh, c, gw, c)[br, :, bc]            # (B, c, c)
     tol = params.pixel_k * depth_sigma(np.where(ok, pts[..., 2], 0.0), params)
@@ -686,7 +706,7 @@ def _assign_pixels(p: np.ndarray, valid: np.ndarray, cells: _Cells, models: list
         best[sel] = np.where(closer, d, best[sel])
         best_label[sel] = np.where(closer, k, best_label[sel])
     labels[br, :, bc] = best_label
-    return labels.reshape(valid.shape), None
+    return labels.reshape(valid.shape)
 
 
 def _refit(kind: str, model: dict, pts: np.ndarray, max_points: int):
@@ -749,17 +769,26 @@ def _noise_adapted_cell_size(cells: _Cells, params: PatchParams, max_size: int) 
 def _cells_of(p: np.ndarray, valid: np.ndarray, params: PatchParams, compiled: bool):
     """Step 1 with the cell size chosen: (cells, padded points, padded valid), or None.
 
-    None when no valid pixel remains or the image is smaller than one cell. The kernels of
-    the compiled path take C-ordered points (a crop's view is copied).
+    None when no usable pixel (valid, ``z > 0``) remains or the image is smaller than one
+    cell. The kernels of the compiled path take C-ordered points (a crop's view is copied).
     """
     H, W = valid.shape
     c = auto_cell_size(H, W) if params.cell_size is None else params.cell_size
-    if H < c or W < c or not valid.any():
+    if H < c or W < c:
         return None
+    if compiled:
+        from stablepose.patches import kernels
+
+        p0, valid0 = np.ascontiguousarray(p), valid
+        if not kernels.any_usable(p0, valid0):
+            return None
+    elif not valid.any():
+        return None
+    else:
+        p0, valid0 = p, valid
     stride = (2 if c >= 16 else 1) if params.stats_stride is None else params.stats_stride
     if c % stride:
         raise ValueError(f"params.stats_stride: must divide the cell size {c}, found {stride}")
-    p0, valid0 = (np.ascontiguousarray(p), valid) if compiled else (p, valid)
     p, valid = _pad_to_cells(p0, valid0, c)
 
     cells = _cell_statistics(p, valid, c, stride, params, compiled)
@@ -796,7 +825,7 @@ def extract_patches(points, valid=None, params: PatchParams | None = None, *,
         ValueError: ``points`` is not (H, W, 3) or ``valid`` does not match it.
     """
     params = params or PatchParams()
-    p, valid = _check_input(points, valid)
+    p, valid = _check_input(points, valid, screen=not compiled)
     H, W = valid.shape
     step = _cells_of(p, valid, params, compiled)
     if step is None:
@@ -807,10 +836,9 @@ def extract_patches(points, valid=None, params: PatchParams | None = None, *,
     models = _merge_planes(cells, _classify_regions(cells, regions, params), params)
     if not models:
         return []
-    labels, counts = _assign_pixels(p, valid, cells, models, params, compiled)
     patches = []
-    for (kind, _, model), (pix, pts) in zip(models, _model_pixels(labels, counts, p, H, W, cells,
-                                                                  models), strict=True):
+    for (kind, _, model), (pix, pts) in zip(
+            models, _model_pixels(p, valid, H, W, cells, models, params, compiled), strict=True):
         if pix.size < max(params.min_patch_pixels, 6):
             continue
         model, normals, rms = _refit(kind, model, pts, params.fit_max_points)
@@ -820,16 +848,21 @@ def extract_patches(points, valid=None, params: PatchParams | None = None, *,
     return patches
 
 
-def _model_pixels(labels: np.ndarray, counts: np.ndarray | None, p: np.ndarray, H: int, W: int,
-                  cells: _Cells, models: list) -> list[tuple[np.ndarray, np.ndarray]]:
-    """Per model: its flat pixel indices (N,) int64 into the ``(H, W)`` image, increasing, and
-    their points (N, 3), from the padded ``labels`` and points ``p``; by the compiled kernel
-    when the labels' ``counts`` came with them."""
-    if counts is not None:
+def _model_pixels(p: np.ndarray, valid: np.ndarray, H: int, W: int, cells: _Cells,
+                  models: list, params: PatchParams,
+                  compiled: bool) -> list[tuple[np.ndarray, np.ndarray]]:
+    """Step 6 by model: its flat pixel indices (N,) int64 into the ``(H, W)`` image,
+    increasing, and their points (N, 3); by one compiled pass (:func:`kernels.label_pixels`)
+    or from the labels of :func:`_assign_pixels`."""
+    if compiled:
         from stablepose.patches import kernels
 
-        start, pixels, points = kernels.group_pixels(labels, counts, p, H, W)
-        return [(pixels[a:b], points[a:b]) for a, b in zip(start[:-1], start[1:], strict=True)]
+        cell_label, near = _label_inputs(cells, models)
+        start, stop, pixels, points = kernels.label_pixels(
+            p, valid, cells.size, H, W, cell_label, near, *_kernel_models(models),
+            params.pixel_k, params.sigma_coeff, params.sigma_margin)
+        return [(pixels[a:b], points[a:b]) for a, b in zip(start, stop, strict=True)]
+    labels = _assign_pixels(p, valid, cells, models, params, compiled)
     # A model's pixels lie in its cells or the ring of cells around them (the border band):
     # search only the image rows those cells span.
     labels = labels[:H, :W].ravel()
@@ -870,7 +903,7 @@ def cell_statistics(points, valid=None, params: PatchParams | None = None, *,
         remains or the image is smaller than one cell.
     """
     params = params or PatchParams()
-    step = _cells_of(*_check_input(points, valid), params, compiled)
+    step = _cells_of(*_check_input(points, valid, screen=not compiled), params, compiled)
     return None if step is None else step[0]
 
 
@@ -909,7 +942,7 @@ def assign_pixels(points, valid, cells: CellStats, models: list,
         models: from :func:`merge_planes` (or :func:`classify_regions`).
         compiled: the numba kernel (False: the numpy reference).
     """
-    p, v = _check_input(points, valid)
+    p, v = _check_input(points, valid, screen=not compiled)
     H, W = v.shape
     p, v = _pad_to_cells(p, v, cells.size)
     if v.shape != (cells.gh * cells.size, cells.gw * cells.size):
@@ -917,4 +950,4 @@ def assign_pixels(points, valid, cells: CellStats, models: list,
                          f"{cells.gh} x {cells.gw} cells of {cells.size} px")
     if compiled:
         p = np.ascontiguousarray(p)
-    return _assign_pixels(p, v, cells, models, params or PatchParams(), compiled)[0][:H, :W]
+    return _assign_pixels(p, v, cells, models, params or PatchParams(), compiled)[:H, :W]
