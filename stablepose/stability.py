@@ -83,14 +83,26 @@ def covariance(points, normals, normalize: bool = True) -> np.ndarray:
         3-5 translation.
     """
     p, n = _check_points_normals(points, normals)
-    if normalize:
-        centred = p - p.mean(axis=0)
-        rms = np.sqrt(np.mean(np.sum(centred**2, axis=1)))
-        if rms < 1e-12:
-            raise ValueError("points: all points coincide; the shape has no extent")
-        p = centred / rms
+    if not normalize:
+        return _covariance_of(p, n)
+    return _normalised_covariance(p, n)[0]
+
+
+def _covariance_of(p: np.ndarray, n: np.ndarray) -> np.ndarray:
+    """``A^T A`` with rows ``[p x n, n]`` of checked ``(N, 3)`` float64 arrays."""
     a = np.concatenate([np.cross(p, n), n], axis=1)
     return a.T @ a
+
+
+def _normalised_covariance(p: np.ndarray, n: np.ndarray) -> tuple[np.ndarray, np.ndarray, float]:
+    """C of checked points about their centroid ``c`` scaled by their RMS distance ``s``:
+    ``(C (6, 6), c (3,), s)``."""
+    centroid = p.mean(axis=0)
+    centred = p - centroid
+    rms = float(np.sqrt(np.mean(np.sum(centred**2, axis=1))))
+    if rms < 1e-12:
+        raise ValueError("points: all points coincide; the shape has no extent")
+    return _covariance_of(centred / rms, n), centroid, rms
 
 
 def score_from_eigenvalues(eigenvalues) -> np.ndarray:
@@ -270,10 +282,7 @@ def analyze(points, normals, slippable_ratio: float = CONDITION_LIMIT) -> Stabil
     Returns:
         A :class:`StabilityReport`.
     """
-    p, n = _check_points_normals(points, normals)
-    centroid = p.mean(axis=0)
-    scale = float(np.sqrt(np.mean(np.sum((p - centroid) ** 2, axis=1))))
-    C = covariance(p, n, normalize=True)
+    C, centroid, scale = _normalised_covariance(*_check_points_normals(points, normals))
     values, vectors = np.linalg.eigh(C)
     values = np.maximum(values, 0.0)  # round-off can make a zero eigenvalue slightly negative
     small = values * slippable_ratio < values[-1]
