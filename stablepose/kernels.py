@@ -1,5 +1,5 @@
 """Compiled (numba) kernels of the geometric core around patch extraction: the normals of an
-organized cloud, for :mod:`stablepose.camera`, and ICP's two steps, for
+organized cloud, for :mod:`stablepose.camera`, and ICP's two steps (search and motion), for
 :mod:`stablepose.refine` (patch extraction's own are in :mod:`stablepose.patches.kernels`).
 
 **Organized normals.** :func:`organized_normals` is ``camera.organized_normals``' numpy path
@@ -13,9 +13,11 @@ uniform grid of cubic cells at least as wide as the distance (a counting sort, o
 :func:`grid_nearest` finds each query's nearest scene point within the distance among the 27
 cells around its own: exact, like a k-d tree, and cheaper when the distance is short (the
 fine ICP stages and the fit scores: a few points a cell). For a wide distance the cells hold
-hundreds of points each and the k-d tree is faster; smaller cells searched shell by shell,
-nearest first, were tried for the wide stages and were slower than the tree (on 80 test
-crops, ICP 65 against 61 ms an object with cells a quarter of the distance, 80 with half).
+hundreds of points each and a k-d tree is faster (:func:`build_tree`, :func:`tree_nearest`:
+median splits of the widest axis, depth-first search that skips a far side beyond the best
+distance found); smaller cells searched shell by shell, nearest first, were tried for the
+wide stages and were slower than a tree (on 80 test crops, ICP 65 against 61 ms an object
+with cells a quarter of the distance, 80 with half).
 
 **The step.** Given the model points at the current pose and each one's nearest scene
 point, one pass over the pairs within the correspondence distance sums what the closed-form
@@ -36,7 +38,8 @@ from __future__ import annotations
 import numba
 import numpy as np
 
-__all__ = ["organized_normals", "facing", "build_grid", "grid_nearest", "align_step"]
+__all__ = ["organized_normals", "facing", "build_grid", "grid_nearest", "build_tree",
+           "tree_nearest", "align_step"]
 
 _jit = numba.njit(cache=True, nogil=True)
 
@@ -168,6 +171,104 @@ def grid_nearest(queries, origin, dims, starts, order, sorted_points, cell, dist
                             best, index[q] = d, order[s]
         if index[q] >= 0:
             squared[q] = best
+    return squared, index
+
+
+@_jit
+def build_tree(points, leaf_size):
+    """A k-d tree of ``points`` (N, 3) float64: each node splits its points at the median of
+    its widest axis, down to leaves of at most ``leaf_size`` points.
+
+    Returns:
+        ``(split_axis, split_value, children, ranges, order, sorted)``: per node its split
+        axis (-1 for a leaf) and value (metres), its two children (``(nodes, 2)`` int64, the
+        lower side first) and its points ``sorted[ranges[n, 0]:ranges[n, 1]]``, which are
+        ``points[order[...]]``.
+    """
+    n = len(points)
+    order = np.arange(n)
+    most = 2 * (n // max(leaf_size // 2, 1)) + 3
+    split_axis = np.full(most, -1, dtype=np.int64)
+    split_value = np.zeros(most)
+    children = np.zeros((most, 2), dtype=np.int64)
+    ranges = np.zeros((most, 2), dtype=np.int64)
+    ranges[0, 1] = n
+    pending = np.empty(most, dtype=np.int64)
+    pending[0], n_pending, n_nodes = 0, 1, 1
+    while n_pending > 0:
+        n_pending -= 1
+        node = pending[n_pending]
+        lo, hi = ranges[node, 0], ranges[node, 1]
+        if hi - lo <= leaf_size:
+            continue
+        axis, widest = 0, -1.0
+        for a in range(3):
+            low, high = np.inf, -np.inf
+            for i in range(lo, hi):
+                low = min(low, points[order[i], a])
+                high = max(high, points[order[i], a])
+            if high - low > widest:
+                axis, widest = a, high - low
+        if not widest > 0:                       # coincident points: a leaf, however many
+            continue
+        segment = order[lo:hi].copy()
+        by_axis = np.argsort(points[segment, axis], kind="mergesort")
+        order[lo:hi] = segment[by_axis]
+        middle = (lo + hi) // 2
+        split_axis[node] = axis
+        split_value[node] = 0.5 * (points[order[middle - 1], axis] + points[order[middle], axis])
+        for side in range(2):
+            child = n_nodes + side
+            children[node, side] = child
+            ranges[child, 0], ranges[child, 1] = (lo, middle) if side == 0 else (middle, hi)
+            pending[n_pending] = child
+            n_pending += 1
+        n_nodes += 2
+    return (split_axis[:n_nodes].copy(), split_value[:n_nodes].copy(),
+            children[:n_nodes].copy(), ranges[:n_nodes].copy(), order, points[order])
+
+
+@_jit
+def tree_nearest(queries, split_axis, split_value, children, ranges, order, sorted_points,
+                 distance):
+    """Each query's nearest point within ``distance`` (metres), from :func:`build_tree`'s arrays.
+
+    Depth first, the query's side of each split first; a far side is visited only while its
+    split plane lies within the best distance found so far.
+
+    Returns:
+        ``(squared (Q,) float64, index (Q,) int64)`` as :func:`grid_nearest`: ``inf`` and -1
+        where no point lies within ``distance``; of equally near points, the first reached.
+    """
+    squared = np.full(len(queries), np.inf)
+    index = np.full(len(queries), -1, dtype=np.int64)
+    stack = np.empty(128, dtype=np.int64)       # depth ~ log2(N / leaf): far below 128
+    plane_gap = np.empty(128)
+    for q in range(len(queries)):
+        best, found = distance * distance, -1
+        stack[0], plane_gap[0], top = 0, 0.0, 1
+        while top > 0:
+            top -= 1
+            node = stack[top]
+            if plane_gap[top] > best:
+                continue
+            while split_axis[node] >= 0:
+                offset = queries[q, split_axis[node]] - split_value[node]
+                near, far = ((children[node, 0], children[node, 1]) if offset < 0
+                             else (children[node, 1], children[node, 0]))
+                if offset * offset <= best:
+                    stack[top], plane_gap[top] = far, offset * offset
+                    top += 1
+                node = near
+            for s in range(ranges[node, 0], ranges[node, 1]):
+                d = 0.0
+                for a in range(3):
+                    g = sorted_points[s, a] - queries[q, a]
+                    d += g * g
+                if d < best or (d == best and found < 0):
+                    best, found = d, order[s]
+        if found >= 0:
+            squared[q], index[q] = best, found
     return squared, index
 
 

@@ -4,7 +4,7 @@ Every pose estimator in the kit (the PPF and FPFH baselines, StablePose's infere
 same way: the model, placed at the estimated ``T_m2c``, is pulled onto the observed points
 by ICP (Besl and McKay 1992; point-to-plane: Chen and Medioni 1992). Each iteration pairs
 every (camera-facing) model point with its nearest scene point within the correspondence
-distance (Open3D's k-d tree search, ``open3d.core.nns``) and solves for the motion that best
+distance (a k-d tree or a grid, :mod:`stablepose.kernels`) and solves for the motion that best
 aligns the pairs: the closed forms of Open3D's ``TransformationEstimationPointToPoint`` /
 ``...PointToPlane``, in one compiled pass over the pairs (:mod:`stablepose.kernels`; the
 Open3D calls need a point cloud and a pair list built for every iteration, which cost as much
@@ -42,7 +42,10 @@ Three details matter for a partial view of a complete model:
   fallback; see below): a k-d tree for the wide stages, and for the short distances of the
   fine stages and the fit scores a grid of cells as wide as the distance
   (:mod:`stablepose.kernels`; on 80 test crops ICP 1.43x faster than with the tree
-  alone, the same poses to 1e-13). The coarse
+  alone, the same poses to 1e-13). The tree is the kit's own compiled one (leaves of
+  ``TREE_LEAF_SIZE`` points): on the wide stages' queries of 11 test crops 125 us a search of
+  150 points against 178 us with Open3D's ``open3d.core.nns`` tree (the same neighbours),
+  whose call also converts every query array to and from its tensors. The coarse
   stages search at most ``MAX_SCENE_POINTS`` scene points (an even stride through the crop's
   pixels) and align at most ``COARSE_MODEL_POINTS`` model points; the last stage and the
   fitness use every point, which keeps the precision. A stage ends after ``iterations`` or
@@ -81,13 +84,13 @@ of those inlier distances. Self-occluded model points count against it, so a per
 a concave part scores below 1; it ranks hypotheses of the same object, it is not a
 probability.
 
-Determinism: ICP has no randomness, and the compiled step sums its pairs in one fixed order.
-Open3D's own reductions (the baselines' RANSAC and registration calls) run over OpenMP threads
-in no fixed order, so with several threads two identical calls differed in the last bits in
-our tests. The Open3D calls here therefore run inside ``open3d_quiet_serial()``: one Open3D
-thread (an object crop takes milliseconds; it cost ~10 % here) and warnings silenced, both
-restored afterwards. The thread count is process-wide Open3D state: do not run Open3D
-from other Python threads at the same time.
+Determinism: ICP has no randomness, and its compiled searches and step run in one fixed
+order. Open3D's own reductions (the baselines' RANSAC and registration calls) run over OpenMP
+threads in no fixed order, so with several threads two identical calls differed in the last
+bits in our tests. Those callers therefore run Open3D inside ``open3d_quiet_serial()``: one
+Open3D thread (an object crop takes milliseconds) and warnings silenced, both restored
+afterwards. The thread count is process-wide Open3D state: do not run Open3D from other
+Python threads at the same time.
 """
 
 from __future__ import annotations
@@ -104,7 +107,7 @@ from stablepose.checks import integer, positive
 from stablepose.geometry import check_pose
 
 __all__ = ["ICP_STAGES", "MAX_SCENE_POINTS", "COARSE_MODEL_POINTS", "CULL_EVERY", "CONVERGED",
-           "SCREEN_AFTER", "SCREEN_MARGIN", "GRID_FRACTION", "GRID_CELLS",
+           "SCREEN_AFTER", "SCREEN_MARGIN", "GRID_FRACTION", "GRID_CELLS", "TREE_LEAF_SIZE",
            "METHODS", "check_cloud", "cloud_diameter", "model_diameter", "open3d_quiet_serial",
            "IcpScene", "evaluate_fit", "refine_icp"]
 
@@ -121,6 +124,9 @@ COARSE_MODEL_POINTS = 150
 #: of cells as wide as its distance, of at most ``GRID_CELLS`` cells along any axis.
 GRID_FRACTION = 1 / 16
 GRID_CELLS = 64
+
+#: Points per leaf of the k-d tree of the longer searches (16-32 were fastest on test crops).
+TREE_LEAF_SIZE = 32
 
 #: With model normals, the camera-facing model points are re-selected every this many steps.
 CULL_EVERY = 5
@@ -250,8 +256,8 @@ def _facing(T: np.ndarray, model_points: np.ndarray, model_normals: np.ndarray |
 class _SceneSearch:
     """The nearest point of a fixed cloud within a distance: a grid of cells as wide as the
     distance when it is short against the cloud (under ``GRID_FRACTION`` of its extent),
-    else Open3D's k-d tree search (:mod:`stablepose.kernels` says why); each structure is
-    built once, on first use."""
+    else a k-d tree (:mod:`stablepose.kernels` says why); each structure is built once, on
+    first use."""
 
     def __init__(self, points: np.ndarray):
         self.points = np.ascontiguousarray(points)
@@ -261,9 +267,9 @@ class _SceneSearch:
 
     def query(self, queries: np.ndarray, distance: float) -> tuple[np.ndarray, np.ndarray]:
         """For each of ``queries`` (Q, 3): the squared distance (m^2) to and index of its
-        nearest point, ``(Q,) float64`` and ``(Q,) int64``; a query with no point within
-        ``distance`` (metres) may get any farther point, or ``inf`` and -1."""
-        from stablepose.kernels import build_grid, grid_nearest
+        nearest point within ``distance`` (metres), ``(Q,) float64`` and ``(Q,) int64``;
+        ``inf`` and -1 where none lies within it."""
+        from stablepose.kernels import build_grid, build_tree, grid_nearest, tree_nearest
 
         if distance < GRID_FRACTION * self._extent:
             cell = max(distance, self._extent / GRID_CELLS)
@@ -271,10 +277,8 @@ class _SceneSearch:
                 self._grids[cell] = build_grid(self.points, cell)
             return grid_nearest(queries, *self._grids[cell], cell, distance)
         if self._tree is None:
-            self._tree = o3d.core.nns.NearestNeighborSearch(o3d.core.Tensor(self.points))
-            self._tree.knn_index()
-        index, squared = self._tree.knn_search(o3d.core.Tensor(queries), 1)
-        return squared.numpy()[:, 0], index.numpy()[:, 0]
+            self._tree = build_tree(self.points, TREE_LEAF_SIZE)
+        return tree_nearest(queries, *self._tree, distance)
 
 
 @functools.lru_cache(maxsize=4096)
@@ -311,7 +315,6 @@ class IcpScene:
 
     def __init__(self, points, normals=None):
         self.points, self.normals = check_cloud(points, normals, "scene")
-        # Built on first use, inside the Open3D calls' open3d_quiet_serial().
         self._search = _SceneSearch(self.points)
         self._coarse_search = (self._search if len(self.points) <= MAX_SCENE_POINTS else
                                _SceneSearch(self.points[_even_stride(len(self.points),
@@ -335,9 +338,7 @@ class IcpScene:
         T = check_pose(T, "T")
         model, normals = check_cloud(model_points, model_normals, "model")
         distance = positive(max_correspondence, "max_correspondence")
-        with open3d_quiet_serial():
-            squared, _ = self._search.query(_moved(T, _facing(T, model, normals)),
-                                            distance)
+        squared, _ = self._search.query(_moved(T, _facing(T, model, normals)), distance)
         inliers = squared[squared <= distance * distance]
         if len(inliers) == 0:
             return 0.0, 0.0
@@ -442,26 +443,25 @@ class IcpScene:
         ``distances`` is the fine one (every scene point, error metric ``method``)."""
         from stablepose.kernels import align_step
 
-        with open3d_quiet_serial():
-            for k in stages:
-                distance, last = distances[k], k == len(distances) - 1
-                plane = last and method == "point_to_plane"
-                search = self._search if last else self._coarse_search
-                normals = self.normals if plane else search.points  # read if ``plane``
-                for step in range(int(iterations)):
-                    if step % CULL_EVERY == 0:
-                        source = _facing(T, model, model_n)
-                        if not last:
-                            source = source[_even_stride(len(source), COARSE_MODEL_POINTS)]
-                    moved = _moved(T, source)
-                    squared, partners = search.query(moved, distance)
-                    delta, motion, pairs = align_step(moved, squared, partners, search.points,
-                                                      normals, distance, plane)
-                    if pairs < 3:
-                        break
-                    T = delta @ T
-                    if motion < CONVERGED * diameter:
-                        break
+        for k in stages:
+            distance, last = distances[k], k == len(distances) - 1
+            plane = last and method == "point_to_plane"
+            search = self._search if last else self._coarse_search
+            normals = self.normals if plane else search.points  # read if ``plane``
+            for step in range(int(iterations)):
+                if step % CULL_EVERY == 0:
+                    source = _facing(T, model, model_n)
+                    if not last:
+                        source = source[_even_stride(len(source), COARSE_MODEL_POINTS)]
+                moved = _moved(T, source)
+                squared, partners = search.query(moved, distance)
+                delta, motion, pairs = align_step(moved, squared, partners, search.points,
+                                                  normals, distance, plane)
+                if pairs < 3:
+                    break
+                T = delta @ T
+                if motion < CONVERGED * diameter:
+                    break
         return T
 
 

@@ -331,5 +331,36 @@ def test_grid_search_finds_the_nearest_point_within_the_distance(distance):
         near = gaps.min(axis=1) <= d ** 2
         np.testing.assert_array_equal(i[near], gaps[near].argmin(axis=1))
         np.testing.assert_allclose(s[near], gaps[near].min(axis=1), rtol=1e-9)
+        assert np.all(np.isinf(s[~near])) and np.all(i[~near] == -1)
     assert bool(search._grids) == (distance < refine.GRID_FRACTION * np.ptp(points, 0).max())
     assert search._tree is not None
+
+
+@pytest.mark.parametrize("leaf_size", [1, 4, 32, 5000])
+@pytest.mark.parametrize("distance", [0.003, 0.02, 1.0])
+def test_tree_search_finds_the_nearest_point_within_the_distance(leaf_size, distance):
+    """The k-d tree's answer is the brute-force nearest point whenever one lies within the
+    distance (ties included: points repeated, on one plane, on a grid of equal coordinates),
+    and "none" (inf, -1) otherwise, for every leaf size, a single point and a far query."""
+    from scipy.spatial.distance import cdist
+
+    from stablepose.kernels import build_tree, tree_nearest
+
+    rng = np.random.default_rng(6)
+    surface = rng.uniform(-0.05, 0.05, (2000, 3)) * [1.0, 1.0, 0.0]   # a plane: z = 0
+    lattice = np.stack(np.meshgrid(*[np.linspace(0.0, 0.02, 5)] * 3), -1).reshape(-1, 3)
+    points = np.vstack([surface, lattice, lattice[:20], [[0.07, 0.0, 0.01]] * 40])
+    queries = np.vstack([rng.uniform(-0.06, 0.08, (500, 3)), lattice[::7] + 0.0025,
+                         [[5.0, -5.0, 1e6]]])
+    for cloud in (points, points[:1]):
+        tree = build_tree(cloud, leaf_size)
+        squared, index = tree_nearest(queries, *tree, distance)
+        gaps = cdist(queries, cloud, "sqeuclidean")
+        within = gaps.min(axis=1) <= distance ** 2
+        np.testing.assert_allclose(squared[within], gaps[within].min(axis=1), rtol=1e-12)
+        nearest = gaps[within, index[within]]                    # a point at that distance
+        np.testing.assert_allclose(nearest, gaps[within].min(axis=1), rtol=1e-12)
+        assert np.all(np.isinf(squared[~within])) and np.all(index[~within] == -1)
+        assert sorted(tree[4]) == list(range(len(cloud)))          # every point in one leaf
+        if cloud is points:                      # both cases occur
+            assert 0 < within.sum() < len(queries) or distance == 1.0
