@@ -177,7 +177,7 @@ def grid_nearest(queries, origin, dims, starts, order, sorted_points, cell, dist
 @_jit
 def build_tree(points, leaf_size):
     """A k-d tree of ``points`` (N, 3) float64: each node splits its points at the median of
-    its widest axis, down to leaves of at most ``leaf_size`` points.
+    its widest axis (a selection, not a sort), down to leaves of at most ``leaf_size`` points.
 
     Returns:
         ``(split_axis, split_value, children, ranges, order, sorted)``: per node its split
@@ -211,12 +211,10 @@ def build_tree(points, leaf_size):
                 axis, widest = a, high - low
         if not widest > 0:                       # coincident points: a leaf, however many
             continue
-        segment = order[lo:hi].copy()
-        by_axis = np.argsort(points[segment, axis], kind="mergesort")
-        order[lo:hi] = segment[by_axis]
         middle = (lo + hi) // 2
+        _select(order, points, axis, lo, hi, middle)
         split_axis[node] = axis
-        split_value[node] = 0.5 * (points[order[middle - 1], axis] + points[order[middle], axis])
+        split_value[node] = points[order[middle], axis]
         for side in range(2):
             child = n_nodes + side
             children[node, side] = child
@@ -226,6 +224,35 @@ def build_tree(points, leaf_size):
         n_nodes += 2
     return (split_axis[:n_nodes].copy(), split_value[:n_nodes].copy(),
             children[:n_nodes].copy(), ranges[:n_nodes].copy(), order, points[order])
+
+
+@_jit
+def _select(order, points, axis, lo, hi, k):
+    """Reorder ``order[lo:hi]`` so that ``order[k]`` is the point of rank ``k - lo`` along
+    ``axis``, none before it greater and none after it smaller (Hoare's selection, the
+    median of three as pivot)."""
+    left, right = lo, hi - 1
+    while right > left:
+        a = points[order[left], axis]
+        b = points[order[(left + right) // 2], axis]
+        c = points[order[right], axis]
+        pivot = max(min(a, b), min(max(a, b), c))
+        i, j = left, right
+        while i <= j:
+            while points[order[i], axis] < pivot:
+                i += 1
+            while points[order[j], axis] > pivot:
+                j -= 1
+            if i <= j:
+                order[i], order[j] = order[j], order[i]
+                i += 1
+                j -= 1
+        if k <= j:
+            right = j
+        elif k >= i:
+            left = i
+        else:
+            return
 
 
 @_jit

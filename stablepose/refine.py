@@ -43,9 +43,11 @@ Three details matter for a partial view of a complete model:
   fine stages and the fit scores a grid of cells as wide as the distance
   (:mod:`stablepose.kernels`; on 80 test crops ICP 1.43x faster than with the tree
   alone, the same poses to 1e-13). The tree is the kit's own compiled one (leaves of
-  ``TREE_LEAF_SIZE`` points): on the wide stages' queries of 11 test crops 125 us a search of
-  150 points against 178 us with Open3D's ``open3d.core.nns`` tree (the same neighbours),
-  whose call also converts every query array to and from its tensors. The coarse
+  ``TREE_LEAF_SIZE`` points, split by median selection): on the wide stages' queries of 11
+  test crops 125 us a search of 150 points against 178 us with Open3D's ``open3d.core.nns``
+  tree (the same neighbours), whose call also converts every query array to and from its
+  tensors, and 0.66 ms to build on 3 500 points; on 80 test crops ICP 49 -> 37 ms an object
+  (1.32x), the same poses to the bit. The coarse
   stages search at most ``MAX_SCENE_POINTS`` scene points (an even stride through the crop's
   pixels) and align at most ``COARSE_MODEL_POINTS`` model points; the last stage and the
   fitness use every point, which keeps the precision. A stage ends after ``iterations`` or
