@@ -38,8 +38,8 @@ from __future__ import annotations
 import numba
 import numpy as np
 
-__all__ = ["organized_normals", "facing", "build_grid", "grid_nearest", "build_tree",
-           "tree_nearest", "align_step"]
+__all__ = ["organized_normals", "facing_points", "even_stride", "moved_points", "build_grid",
+           "grid_nearest", "build_tree", "tree_nearest", "align_step", "icp_stage"]
 
 _jit = numba.njit(cache=True, nogil=True)
 
@@ -89,9 +89,10 @@ def organized_normals(p, valid, max_depth_jump):
 
 
 @_jit
-def facing(T, points, normals):
-    """Which of the model ``points`` (M, 3) with outward ``normals`` (M, 3) face the camera
-    at pose ``T`` (4, 4) model-to-camera: ``(R n) . (R p + t) < 0``, (M,) bool."""
+def facing_points(T, points, normals):
+    """The model ``points`` (M, 3) whose outward ``normals`` (M, 3) face the camera at pose
+    ``T`` (4, 4) model-to-camera, ``(R n) . (R p + t) < 0``, in their order; all of them
+    when fewer than three do (a pose that shows almost nothing, e.g. behind the camera)."""
     mask = np.empty(len(points), dtype=np.bool_)
     for i in range(len(points)):
         dot = 0.0
@@ -100,7 +101,32 @@ def facing(T, points, normals):
             x = T[a, 0] * points[i, 0] + T[a, 1] * points[i, 1] + T[a, 2] * points[i, 2]
             dot += rn * (x + T[a, 3])
         mask[i] = dot < 0
-    return mask
+    return points[mask] if np.count_nonzero(mask) >= 3 else points.copy()
+
+
+@_jit
+def even_stride(count, at_most):
+    """Indices of at most ``at_most`` (>= 2) of ``count`` items, evenly spread, all when
+    fewer: ``np.linspace(0, count - 1, at_most).round()``, the same numbers."""
+    if count <= at_most:
+        return np.arange(count)
+    step = (count - 1) / (at_most - 1)
+    index = np.empty(at_most, dtype=np.int64)
+    for i in range(at_most):
+        index[i] = np.int64(np.rint(i * step))
+    index[at_most - 1] = count - 1
+    return index
+
+
+@_jit
+def moved_points(T, points):
+    """``points`` (N, 3) moved by the pose ``T`` (4, 4): ``R p + t``, (N, 3)."""
+    out = np.empty_like(points)
+    for i in range(len(points)):
+        for a in range(3):
+            out[i, a] = (T[a, 0] * points[i, 0] + T[a, 1] * points[i, 1]
+                         + T[a, 2] * points[i, 2] + T[a, 3])
+    return out
 
 
 @_jit
@@ -413,3 +439,47 @@ def align_step(moved, squared, partners, target, normals, distance, plane):
                 return delta, motion, pairs
     delta = _point_to_point(moved, target, found, partners)
     return delta, _largest_motion(delta, moved), pairs
+
+
+@_jit
+def icp_stage(T, model, model_normals, cull, at_most, use_grid, grid, tree, target, normals,
+              plane, distance, iterations, cull_every, converged):
+    """One ICP stage of ``refine.IcpScene``: at most ``iterations`` steps from pose ``T``.
+
+    Args:
+        T: (4, 4) starting pose, model to camera; model, model_normals: (M, 3) the model's
+            points and outward normals (read only with ``cull``).
+        cull: align the camera-facing model points only (:func:`facing_points`), chosen
+            again every ``cull_every`` steps; at_most: align at most this many of them,
+            evenly spread (:func:`even_stride`; 0 for all).
+        use_grid, grid, tree: the scene's search: :func:`grid_nearest` with ``grid`` (the
+            arrays of :func:`build_grid` and the cell side), or else :func:`tree_nearest`
+            with ``tree`` (those of :func:`build_tree`); the other is never read.
+        target, normals, plane, distance: as for :func:`align_step`.
+        converged: the stage ends once a step moves no aligned point farther (metres), or
+            when fewer than three pairs are found.
+
+    Returns:
+        The pose (4, 4) after the stage.
+    """
+    source = model
+    for step in range(iterations):
+        if step % cull_every == 0:
+            source = facing_points(T, model, model_normals) if cull else model
+            if at_most > 0:
+                source = source[even_stride(len(source), at_most)]
+        moved = moved_points(T, source)
+        if use_grid:
+            squared, partners = grid_nearest(moved, grid[0], grid[1], grid[2], grid[3],
+                                             grid[4], grid[5], distance)
+        else:
+            squared, partners = tree_nearest(moved, tree[0], tree[1], tree[2], tree[3],
+                                             tree[4], tree[5], distance)
+        delta, motion, pairs = align_step(moved, squared, partners, target, normals, distance,
+                                          plane)
+        if pairs < 3:
+            break
+        T = delta @ T
+        if motion < converged:
+            break
+    return T

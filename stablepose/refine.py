@@ -8,7 +8,10 @@ distance (a k-d tree or a grid, :mod:`stablepose.kernels`) and solves for the mo
 aligns the pairs: the closed forms of Open3D's ``TransformationEstimationPointToPoint`` /
 ``...PointToPlane``, in one compiled pass over the pairs (:mod:`stablepose.kernels`; the
 Open3D calls need a point cloud and a pair list built for every iteration, which cost as much
-as the search: on 80 test crops, ICP 82 -> 64 ms an object, the same poses to 1e-13).
+as the search: on 80 test crops, ICP 82 -> 64 ms an object, the same poses to 1e-13). Each
+stage runs as one compiled loop (``kernels.icp_stage``: culling, search and step without a
+return to Python between iterations; on 80 test crops ICP 44.5 -> 35.8 ms an object, the
+poses equal to 2e-14).
 The *model* is the source and the *scene* the target, so the result maps model to camera,
 like ``T_m2c``.
 
@@ -98,7 +101,6 @@ Python threads at the same time.
 from __future__ import annotations
 
 import contextlib
-import functools
 
 import numpy as np
 import open3d as o3d
@@ -239,20 +241,10 @@ def open3d_quiet_serial():
         o3d.utility.set_max_threads(threads)
 
 
-def _moved(T: np.ndarray, points: np.ndarray) -> np.ndarray:
-    """``apply(T, points)`` without its input checks, for the ICP loop's checked arrays."""
-    return points @ T[:3, :3].T + T[:3, 3]
-
-
-def _facing(T: np.ndarray, model_points: np.ndarray, model_normals: np.ndarray | None):
-    """The model points that face the camera at pose ``T`` (all of them without normals)."""
-    from stablepose import kernels
-
-    if model_normals is None:
-        return model_points
-    facing = kernels.facing(T, model_points, model_normals)
-    # A pose that shows (almost) nothing, e.g. behind the camera, keeps every point.
-    return model_points[facing] if np.count_nonzero(facing) >= 3 else model_points
+_NO_GRID = (np.zeros(3), np.zeros(3, dtype=np.int64), np.zeros(1, dtype=np.int64),
+            np.zeros(0, dtype=np.int64), np.zeros((0, 3)), 0.0)
+_NO_TREE = (np.zeros(0, dtype=np.int64), np.zeros(0), np.zeros((0, 2), dtype=np.int64),
+            np.zeros((0, 2), dtype=np.int64), np.zeros(0, dtype=np.int64), np.zeros((0, 3)))
 
 
 class _SceneSearch:
@@ -267,30 +259,30 @@ class _SceneSearch:
         self._tree = None
         self._grids: dict[float, tuple] = {}
 
-    def query(self, queries: np.ndarray, distance: float) -> tuple[np.ndarray, np.ndarray]:
-        """For each of ``queries`` (Q, 3): the squared distance (m^2) to and index of its
-        nearest point within ``distance`` (metres), ``(Q,) float64`` and ``(Q,) int64``;
-        ``inf`` and -1 where none lies within it."""
-        from stablepose.kernels import build_grid, build_tree, grid_nearest, tree_nearest
+    def structure(self, distance: float) -> tuple[bool, tuple, tuple]:
+        """``(use_grid, grid, tree)`` for searches within ``distance`` (metres), as
+        :func:`stablepose.kernels.icp_stage` takes them: the grid's arrays and cell side, or
+        the tree's arrays (the unused one empty)."""
+        from stablepose.kernels import build_grid, build_tree
 
         if distance < GRID_FRACTION * self._extent:
             cell = max(distance, self._extent / GRID_CELLS)
             if cell not in self._grids:
-                self._grids[cell] = build_grid(self.points, cell)
-            return grid_nearest(queries, *self._grids[cell], cell, distance)
+                self._grids[cell] = (*build_grid(self.points, cell), cell)
+            return True, self._grids[cell], _NO_TREE
         if self._tree is None:
             self._tree = build_tree(self.points, TREE_LEAF_SIZE)
-        return tree_nearest(queries, *self._tree, distance)
+        return False, _NO_GRID, self._tree
 
+    def query(self, queries: np.ndarray, distance: float) -> tuple[np.ndarray, np.ndarray]:
+        """For each of ``queries`` (Q, 3): the squared distance (m^2) to and index of its
+        nearest point within ``distance`` (metres), ``(Q,) float64`` and ``(Q,) int64``;
+        ``inf`` and -1 where none lies within it."""
+        from stablepose.kernels import grid_nearest, tree_nearest
 
-@functools.lru_cache(maxsize=4096)
-def _even_stride(count: int, at_most: int) -> np.ndarray:
-    """Indices of at most ``at_most`` of ``count`` items, evenly spread (all when fewer);
-    cached, read-only (ICP asks for the same few counts every few iterations)."""
-    index = (np.arange(count) if count <= at_most
-             else np.linspace(0, count - 1, at_most).round().astype(int))
-    index.setflags(write=False)
-    return index
+        use_grid, grid, tree = self.structure(distance)
+        return (grid_nearest(queries, *grid, distance) if use_grid
+                else tree_nearest(queries, *tree, distance))
 
 
 def _check_method(method: str, normals) -> None:
@@ -316,11 +308,13 @@ class IcpScene:
     """
 
     def __init__(self, points, normals=None):
+        from stablepose.kernels import even_stride
+
         self.points, self.normals = check_cloud(points, normals, "scene")
         self._search = _SceneSearch(self.points)
         self._coarse_search = (self._search if len(self.points) <= MAX_SCENE_POINTS else
-                               _SceneSearch(self.points[_even_stride(len(self.points),
-                                                                     MAX_SCENE_POINTS)]))
+                               _SceneSearch(self.points[even_stride(len(self.points),
+                                                                    MAX_SCENE_POINTS)]))
 
     def fit(self, T, model_points, model_normals=None,
             max_correspondence: float = 0.0025) -> tuple[float, float]:
@@ -340,7 +334,10 @@ class IcpScene:
         T = check_pose(T, "T")
         model, normals = check_cloud(model_points, model_normals, "model")
         distance = positive(max_correspondence, "max_correspondence")
-        squared, _ = self._search.query(_moved(T, _facing(T, model, normals)), distance)
+        from stablepose.kernels import facing_points, moved_points
+
+        facing = model if normals is None else facing_points(T, model, normals)
+        squared, _ = self._search.query(moved_points(T, facing), distance)
         inliers = squared[squared <= distance * distance]
         if len(inliers) == 0:
             return 0.0, 0.0
@@ -443,27 +440,18 @@ class IcpScene:
                 diameter) -> np.ndarray:
         """``T`` after the ICP stages ``stages`` (indices into ``distances``); the last of
         ``distances`` is the fine one (every scene point, error metric ``method``)."""
-        from stablepose.kernels import align_step
+        from stablepose.kernels import icp_stage
 
+        cull = model_n is not None
         for k in stages:
             distance, last = distances[k], k == len(distances) - 1
             plane = last and method == "point_to_plane"
             search = self._search if last else self._coarse_search
             normals = self.normals if plane else search.points  # read if ``plane``
-            for step in range(int(iterations)):
-                if step % CULL_EVERY == 0:
-                    source = _facing(T, model, model_n)
-                    if not last:
-                        source = source[_even_stride(len(source), COARSE_MODEL_POINTS)]
-                moved = _moved(T, source)
-                squared, partners = search.query(moved, distance)
-                delta, motion, pairs = align_step(moved, squared, partners, search.points,
-                                                  normals, distance, plane)
-                if pairs < 3:
-                    break
-                T = delta @ T
-                if motion < CONVERGED * diameter:
-                    break
+            T = icp_stage(T, model, model_n if cull else model, cull,
+                          0 if last else COARSE_MODEL_POINTS, *search.structure(distance),
+                          search.points, normals, plane, distance, int(iterations), CULL_EVERY,
+                          CONVERGED * diameter)
         return T
 
 
