@@ -364,3 +364,15 @@ def test_tree_search_finds_the_nearest_point_within_the_distance(leaf_size, dist
         assert sorted(tree[4]) == list(range(len(cloud)))          # every point in one leaf
         if cloud is points:                      # both cases occur
             assert 0 < within.sum() < len(queries) or distance == 1.0
+
+
+def test_even_stride_is_linspace_rounded():
+    """The compiled stride picks numpy's ``linspace(0, count - 1, at_most).round()`` indices
+    (the ICP loop's coarse model points and the coarse scene), all items when fewer."""
+    from stablepose.kernels import even_stride
+
+    for at_most in (2, 7, 150, 4000):
+        for count in [*range(1, 400), 4001, 8703, 12345]:
+            expected = (np.arange(count) if count <= at_most
+                        else np.linspace(0, count - 1, at_most).round().astype(int))
+            np.testing.assert_array_equal(even_stride(count, at_most), expected)
