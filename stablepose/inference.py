@@ -290,7 +290,14 @@ class StablePoseEstimator:
         from stablepose.train import load_run
 
         self.min_valid_px = integer(min_valid_px, "min_valid_px", 1)
+        from stablepose.model.pointnet2 import fold_batch_norm
+
         self.net, self.config = load_run(Path(model))
+        # The trained network with its BatchNorms folded into the layers before them: the
+        # same outputs to float rounding, an inference pass without one of its passes per
+        # layer (on 80 test crops, one process: the network 33.6 -> 30.7 ms an object, the
+        # poses after ICP equal to 2e-13).
+        self._inference_net = fold_batch_norm(self.net)
         self.icp = bool(icp)
         self.seed = int(seed)
 
@@ -396,7 +403,7 @@ class StablePoseEstimator:
         if int(batch.n_poses.max()) > slots:
             batch = replace(batch, n_poses=batch.n_poses.clamp(max=slots))
         with torch.no_grad():
-            return batch, self.net(batch)
+            return batch, self._inference_net(batch)
 
     def _observe(self, req: dict):
         """The object's crop as an ObjectSample with an unknown (NaN) pose, or (None, why)."""

@@ -31,7 +31,7 @@ from stablepose.model import (
     quaternion_to_matrix,
     rotation_6d_to_matrix,
 )
-from stablepose.model.pointnet2 import SetAbstraction
+from stablepose.model.pointnet2 import SetAbstraction, SharedMLP, fold_batch_norm
 from stablepose.model.relation import RelationNetwork
 
 EXTENT = np.array([0.04, 0.03, 0.02])      # box half extents, metres
@@ -220,6 +220,37 @@ def test_set_abstraction_reference_path_gives_the_same_loss_and_gradients(data):
     assert results[0][0] > 0.01
     for reference, fast in zip(*results, strict=True):
         torch.testing.assert_close(fast, reference, rtol=1e-9, atol=1e-12)
+
+
+def test_folded_batch_norm_gives_the_networks_outputs(data):
+    """``fold_batch_norm`` (the estimator's inference copy): every output of the eval-mode
+    network, in float64, on both set-abstraction paths, with BatchNorm statistics and affine
+    parameters far from their initial values; the original is left as it was, and a
+    module in training mode is refused."""
+    batch = _float64(data[0])
+    torch.manual_seed(0)
+    net = StablePoseNet(PROFILE).double()
+    gen = torch.Generator().manual_seed(1)
+    for norm in (m for m in net.modules() if isinstance(m, torch.nn.BatchNorm1d)):
+        c = norm.num_features
+        norm.running_mean.copy_(torch.randn(c, generator=gen, dtype=torch.float64))
+        norm.running_var.copy_(torch.rand(c, generator=gen, dtype=torch.float64) + 0.1)
+        norm.weight.data.copy_(torch.randn(c, generator=gen, dtype=torch.float64))
+        norm.bias.data.copy_(torch.randn(c, generator=gen, dtype=torch.float64))
+    net.eval()
+    folded = fold_batch_norm(net)
+    assert not any(isinstance(m, torch.nn.BatchNorm1d) for m in folded.modules())
+    assert any(isinstance(m, torch.nn.BatchNorm1d) for m in net.modules())
+    for reference in (False, True):
+        for module in (*net.modules(), *folded.modules()):
+            if isinstance(module, SetAbstraction):
+                module.reference_path = reference
+        with torch.no_grad():
+            expected, found = net(batch), folded(batch)
+        for name, value in vars(expected).items():
+            torch.testing.assert_close(getattr(found, name), value, rtol=1e-9, atol=1e-11)
+    with pytest.raises(ValueError, match="eval mode"):
+        SharedMLP(3, (8,)).train().fold()
 
 
 def test_loss_zero_at_truth_with_finite_gradients(data):

@@ -11,6 +11,7 @@ objects of a few centimetres to a few decimetres (T-LESS, YCB-Video).
 
 from __future__ import annotations
 
+import copy
 from collections.abc import Sequence
 
 import torch
@@ -23,6 +24,7 @@ __all__ = [
     "SharedMLP",
     "SetAbstraction",
     "GroupAll",
+    "fold_batch_norm",
 ]
 
 
@@ -160,13 +162,32 @@ class SharedMLP(nn.Module):
 
     @property
     def first(self) -> nn.Linear:
-        """The first layer's Linear (no bias): ``forward(x) == after_first(first(x))``."""
+        """The first layer's Linear (no bias, unless :meth:`fold` gave it one):
+        ``forward(x) == after_first(first(x))``."""
         return self.net[0]
 
     def after_first(self, h: torch.Tensor) -> torch.Tensor:
         """Every layer after the first Linear, on its output ``h (..., C_1)``."""
         return self.net[1:](h.reshape(-1, h.shape[-1])).reshape(*h.shape[:-1],
                                                                 self.out_channels)
+
+    @torch.no_grad()
+    def fold(self) -> None:
+        """Fold each BatchNorm's running statistics into the Linear before it (in place):
+        ``gamma (W x - mean) / sqrt(var + eps) + beta`` is one Linear with a bias, so an
+        inference pass skips a pass over every layer's output. Only for a module in eval mode
+        (training normalises by the batch's own statistics)."""
+        if self.training:
+            raise ValueError("SharedMLP.fold: expected a module in eval mode (call .eval())")
+        for i in range(0, len(self.net), 3):
+            linear, norm = self.net[i], self.net[i + 1]
+            if not isinstance(norm, nn.BatchNorm1d):
+                continue                                        # folded already
+            scale = norm.weight / torch.sqrt(norm.running_var + norm.eps)
+            folded = nn.Linear(linear.in_features, linear.out_features).to(linear.weight)
+            folded.weight.copy_(linear.weight * scale[:, None])
+            folded.bias.copy_(norm.bias - norm.running_mean * scale)
+            self.net[i], self.net[i + 1] = folded, nn.Identity()
 
 
 class SetAbstraction(nn.Module):
@@ -228,12 +249,17 @@ class SetAbstraction(nn.Module):
                     grouped = torch.cat([grouped, index_points(features, idx)], dim=-1)
                 outs.append(mlp(grouped).amax(dim=2))                   # (B, S, C_s)
             return centroids, torch.cat(outs, dim=-1)
-        # All scales' first layers in one product: W [x_j, f_j] per point, W_xyz c per centroid.
+        # All scales' first layers in one product: W [x_j, f_j] per point, W_xyz c (less the
+        # bias of a folded layer, see SharedMLP.fold) per centroid.
         weight = torch.cat([mlp.first.weight for mlp in self.mlps])     # (sum C_1, 3 + C)
         inputs = xyz if features is None else torch.cat([xyz, features], dim=-1)
         per_point = (inputs @ weight.T).split([m.first.out_features for m in self.mlps], -1)
-        per_centroid = (centroids @ weight[:, :3].T).split(
-            [m.first.out_features for m in self.mlps], -1)
+        per_centroid = centroids @ weight[:, :3].T
+        if any(mlp.first.bias is not None for mlp in self.mlps):
+            per_centroid = per_centroid - torch.cat([
+                weight.new_zeros(mlp.first.out_features) if mlp.first.bias is None
+                else mlp.first.bias for mlp in self.mlps])
+        per_centroid = per_centroid.split([m.first.out_features for m in self.mlps], -1)
         outs = [mlp.after_first(index_points(p, idx) - c[:, :, None]).amax(dim=2)
                 for idx, mlp, p, c in zip(idxs, self.mlps, per_point, per_centroid, strict=True)]
         return centroids, torch.cat(outs, dim=-1)
@@ -254,3 +280,14 @@ class GroupAll(nn.Module):
     def forward(self, xyz: torch.Tensor, features: torch.Tensor) -> torch.Tensor:
         """Args: xyz (B, S, 3); features (B, S, C). Returns (B, out_channels)."""
         return self.mlp(torch.cat([xyz, features], dim=-1)).amax(dim=1)
+
+
+def fold_batch_norm(module: nn.Module) -> nn.Module:
+    """An inference copy of ``module`` (in eval mode) with every :class:`SharedMLP`'s
+    BatchNorm folded into its Linear layers (:meth:`SharedMLP.fold`): the same outputs to
+    float rounding, for a network that will not be trained further."""
+    folded = copy.deepcopy(module).eval()
+    for mlp in folded.modules():
+        if isinstance(mlp, SharedMLP):
+            mlp.fold()
+    return folded
