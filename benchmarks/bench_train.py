@@ -3,13 +3,16 @@ process, interleaved.
 
 - ``earlier``: every item re-reads its record's ``.npz`` file, each set abstraction
   samples its centroids with the torch loop and gathers ``[xyz - centroid, features]`` for
-  every neighbour before its first layer, and
+  every neighbour before its first layer,
   the continuous-symmetry loss rotates the points by a matrix per angle
-  (``losses.axis_rotation_by_matrices``): the kit's path before issue 18;
+  (``losses.axis_rotation_by_matrices``), and the loss is computed for every slot (padded
+  patches and groups, groups of objects routed to a fallback), then masked
+  (``stablepose_loss(every_slot=True)``): the kit's path before issue 18;
 - ``kit``: records kept in memory after their first read, the centroids sampled by the
   compiled kernel (``stablepose.model.kernels``), each set abstraction's first layer applied
-  once per point and then gathered (``SetAbstraction`` docstring), and
-  ``losses.axis_rotation_loss`` from three fields per point.
+  once per point and then gathered (``SetAbstraction`` docstring),
+  ``losses.axis_rotation_loss`` from three fields per point, and the loss of the terms
+  the total sums only, one flat row per term.
 
 With ``--method pointnet2`` or ``pointnet2_sym`` (the PointNet++ baselines) the kit's path
 also drops the patches before the network (``train.object_only``), which the earlier one
@@ -76,6 +79,7 @@ def main(argv: list[str] | None = None) -> None:
         objectives = {"kit": training._Objective(training._build_model(config), config)}
         objectives["earlier"] = copy.deepcopy(objectives["kit"])
         objectives["earlier"].object_only = False
+        objectives["earlier"].every_slot = True
         for module in objectives["earlier"].modules():
             if isinstance(module, SetAbstraction):
                 module.reference_path = True

@@ -346,6 +346,12 @@ def _patch_cost(R, t, R_gt, t_gt, points, point, direction, radius, cylinder):
                        point_to_plane(R, t, R_gt, t_gt, points, point, direction))
 
 
+def _zero_from(*tensors: torch.Tensor) -> torch.Tensor:
+    """Exactly 0 (a sum over none of their rows), differentiable in ``tensors`` with zero
+    gradients: it keeps them in the graph."""
+    return sum(x[:0].sum() for x in tensors)
+
+
 def _symmetric_loss(cost_fn, quat, t, R_gt, t_gt, n_poses, symmetric: str):
     """Eq. (7) (``"all"``) or the baseline (``"best"``) for hypotheses against symmetric truths.
 
@@ -391,6 +397,7 @@ def stablepose_loss(output: NetworkOutput, batch: PatchBatch, targets: PoseTarge
                     symmetric: str = "all", patch_only: bool = False,
                     fallbacks_on_all: bool = False, n_angles: int = 16,
                     axis_center_weight: float = 0.0, balance: str = "paper",
+                    every_slot: bool = False,
                     ) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
     """The paper's training loss over a batch, mean over objects.
 
@@ -427,6 +434,11 @@ def stablepose_loss(output: NetworkOutput, batch: PatchBatch, targets: PoseTarge
             point, so the translation along the axis is not supervised at all: a gap of the
             paper's loss. 0 (the default) is the paper as written; > 0 is the kit's fix.
         balance: ``"paper"`` or ``"mean"`` (see the module docstring).
+        every_slot: also compute the terms the total leaves out (padded patches and groups,
+            groups of objects routed to a fallback, fallbacks not trained on an object), then
+            mask them: the same loss and gradients, slower (the earlier path, kept for
+            ``benchmarks/bench_train.py`` and its test until the ratio is recorded). False
+            computes the used terms only, in one flat row per term.
 
     Returns:
         The total (scalar) and its parts, each a mean over the batch and weighted as in the
@@ -441,30 +453,43 @@ def stablepose_loss(output: NetworkOutput, batch: PatchBatch, targets: PoseTarge
     continuous = batch.sym_class == SYM_CONTINUOUS                         # (B,)
     B, P = batch.patch_mask.shape
 
-    def pose_buckets(rows: torch.Tensor):
-        """``(r, n)``: the rows of the (B,) mask ``rows`` grouped by their pose count n, so
-        that each group is matched with exactly its n hypotheses and truths."""
-        for n in torch.unique(n_poses[rows]).tolist():
-            yield torch.nonzero(rows & (n_poses == n))[:, 0], int(n)
+    def pose_buckets(obj: torch.Tensor, keep: torch.Tensor):
+        """``(i, n)``: the positions ``i`` of the rows to ``keep`` grouped by the pose count n
+        of their objects ``obj`` (both (R,)), so that each group is matched with exactly its
+        n hypotheses and truths."""
+        counts = n_poses[obj]
+        for n in torch.unique(counts[keep]).tolist():
+            yield torch.nonzero(keep & (counts == n))[:, 0], int(n)
 
     def symmetric_truths(r: torch.Tensor, n: int):
-        """``T_gt T^S_k`` of rows ``r``: (len(r), n, 3, 3), (len(r), n, 3)."""
+        """``T_gt T^S_k`` of objects ``r``: (len(r), n, 3, 3), (len(r), n, 3)."""
         S = targets.symmetries[r, :n].to(targets.R.dtype)
         R = targets.R[r, None]
         return R @ S[..., :3, :3], (R @ S[..., :3, 3, None])[..., 0] + targets.t[r, None]
 
+    def slots(used: torch.Tensor) -> torch.Tensor:
+        """The slots whose loss is computed: ``used``, or every slot with ``every_slot``."""
+        return torch.ones_like(used) if every_slot else used
+
     # Patch losses, Eqs. (2)-(3), summed over the real patches.
-    per_patch = output.patch_t.new_zeros(B, P)
-    for r, n in pose_buckets(torch.ones_like(continuous)):
+    index = slots(batch.patch_mask).nonzero(as_tuple=True)
+    owner, slot = index
+    flat = output.patch_t.new_zeros(len(owner))
+    for i, n in pose_buckets(owner, torch.ones_like(owner, dtype=torch.bool)):
+        r, s = owner[i], slot[i]
         R_k, t_k = symmetric_truths(r, n)
-        cost_fn = partial(_patch_cost, points=targets.patch_points[r, :, None, None],
-                          point=targets.patch_point[r, :, None, None],
-                          direction=targets.patch_dir[r, :, None, None],
-                          radius=targets.patch_radius[r, :, None, None],
-                          cylinder=(targets.patch_kind[r] == PATCH_CYLINDER)[:, :, None, None])
-        per_patch = per_patch.index_put((r,), _symmetric_loss(
-            cost_fn, output.patch_quat[r, :, :n], output.patch_t[r, :, :n], R_k[:, None],
-            t_k[:, None], n_poses[r, None].expand(-1, P), symmetric))
+        cost_fn = partial(_patch_cost, points=targets.patch_points[r, s, None, None],
+                          point=targets.patch_point[r, s, None, None],
+                          direction=targets.patch_dir[r, s, None, None],
+                          radius=targets.patch_radius[r, s, None, None],
+                          cylinder=(targets.patch_kind[r, s] == PATCH_CYLINDER)[:, None, None])
+        flat = flat.index_put((i,), _symmetric_loss(
+            cost_fn, output.patch_quat[r, s, :n], output.patch_t[r, s, :n], R_k, t_k,
+            n_poses[r], symmetric))
+    # Adam steps every parameter that has a gradient, zeros included (its moments, the weight
+    # decay): as when every slot was computed, each head's outputs get one, zeros where unused.
+    per_patch = (output.patch_t.new_zeros(B, P).index_put(index, flat)
+                 + _zero_from(output.patch_quat, output.patch_t))
     patch = torch.where(batch.patch_mask, per_patch, 0.0).sum(dim=1)       # (B,)
 
     parts = {"patch": patch.mean()}
@@ -479,43 +504,49 @@ def stablepose_loss(output: NetworkOutput, batch: PatchBatch, targets: PoseTarge
     flip = (targets.axis_flip if targets.axis_flip is not None
             else torch.zeros_like(continuous))
 
-    def object_level(quat, t, axis_point, axis_dir, lead):
-        """Group-level loss of heads with ``lead`` extra axes after B: (B, *lead)."""
-        view = (slice(None),) + (None,) * len(lead)
-        loss = t.new_zeros((B, *lead))
-        for r, n in pose_buckets(~continuous):
+    def object_level(quat, t, axis_point, axis_dir, used):
+        """Group-level loss of heads with predictions ``(B, *lead, ...)`` where ``used
+        (B, *lead)`` (or every slot), 0 elsewhere: (B, *lead). The pose head's outputs are
+        differentiated (zeros where unused) when the batch holds a discrete or asymmetric
+        object, the axis head's when it holds a continuous one, as with every slot."""
+        served = ((quat, t) if bool((~continuous).any()) else ()) + (
+            (axis_point, axis_dir) if bool(continuous.any()) else ())
+        index = slots(used).nonzero(as_tuple=True)
+        obj = index[0]
+        quat, t, axis_point, axis_dir = (x[index] for x in (quat, t, axis_point, axis_dir))
+        loss = t.new_zeros(len(obj))
+        for i, n in pose_buckets(obj, ~continuous[obj]):
+            r = obj[i]
             R_k, t_k = symmetric_truths(r, n)
-            cost_fn = partial(point_to_point,
-                              model_points=model_pts[r][view][..., None, None, :, :])
-            loss = loss.index_put((r,), _symmetric_loss(
-                cost_fn, quat[r][..., :n, :], t[r][..., :n, :], R_k[view], t_k[view],
-                n_poses[r][view].expand(-1, *lead), symmetric))
-        r = torch.nonzero(continuous)[:, 0]
-        if len(r):
-            c, a, pts = axis_c[r][view], axis_a[r][view], posed[r][view]
-            rot = axis_rotation_loss(axis_point[r], axis_dir[r], c, a, pts, n_angles)
+            cost_fn = partial(point_to_point, model_points=model_pts[r, None, None])
+            loss = loss.index_put((i,), _symmetric_loss(
+                cost_fn, quat[i, :n], t[i, :n], R_k, t_k, n_poses[r], symmetric))
+        i = torch.nonzero(continuous[obj])[:, 0]
+        if len(i):
+            r = obj[i]
+            c, a, pts = axis_c[r], axis_a[r], posed[r]
+            rot = axis_rotation_loss(axis_point[i], axis_dir[i], c, a, pts, n_angles)
             if bool(flip[r].any()):
                 # Eq. (8) is signed: a rotation about -a is the inverse one. For an object
                 # whose symmetries reverse the axis, -a is as right as a: take the better.
-                reversed_ = axis_rotation_loss(axis_point[r], -axis_dir[r], c, a, pts, n_angles)
-                rot = torch.where(flip[r][view], torch.minimum(rot, reversed_), rot)
+                reversed_ = axis_rotation_loss(axis_point[i], -axis_dir[i], c, a, pts, n_angles)
+                rot = torch.where(flip[r], torch.minimum(rot, reversed_), rot)
             if axis_center_weight:
-                rot = rot + axis_center_weight * safe_norm(axis_point[r] - c)
-            loss = loss.index_put((r,), rot)
-        return loss
+                rot = rot + axis_center_weight * safe_norm(axis_point[i] - c)
+            loss = loss.index_put((i,), rot)
+        return loss.new_zeros(used.shape).index_put(index, loss) + _zero_from(*served)
 
-    G = batch.group_mask.shape[1]
-    per_group = object_level(output.group_quat, output.group_t, output.group_axis_point,
-                             output.group_axis_dir, (G,))
-    group = torch.where(batch.group_mask, per_group, 0.0).sum(dim=1)
     routed = output.route
-    context = object_level(output.context_quat, output.context_t, output.context_axis_point,
-                           output.context_axis_dir, ())
-    obj = object_level(output.object_quat, output.object_t, output.object_axis_point,
-                       output.object_axis_dir, ())
+    use_group = batch.group_mask & (routed == ROUTE_GROUP)[:, None]
     use_context = output.has_context if fallbacks_on_all else routed == ROUTE_CONTEXT
     use_object = torch.ones_like(use_context) if fallbacks_on_all else routed == ROUTE_OBJECT
-    group = torch.where(routed == ROUTE_GROUP, group, 0.0)
+    per_group = object_level(output.group_quat, output.group_t, output.group_axis_point,
+                             output.group_axis_dir, use_group)
+    group = torch.where(use_group, per_group, 0.0).sum(dim=1)
+    context = object_level(output.context_quat, output.context_t, output.context_axis_point,
+                           output.context_axis_dir, use_context)
+    obj = object_level(output.object_quat, output.object_t, output.object_axis_point,
+                       output.object_axis_dir, use_object)
     context = torch.where(use_context, context, 0.0)
     obj = torch.where(use_object, obj, 0.0)
     # The paper's sums: N_model points per group-level term against n_patch per patch term.

@@ -332,6 +332,9 @@ class _Objective(torch.nn.Module):
         """Drop the patches and groups before the network (:func:`object_only`): the
         baselines' loss reads the object head alone. False encodes them all the same (the
         earlier path; ``benchmarks/bench_train.py`` measures both)."""
+        self.every_slot = False
+        """``stablepose_loss(every_slot=...)``: True computes the loss of every slot, then
+        masks (the earlier path, for ``benchmarks/bench_train.py``)."""
         if config.method in BASELINES:
             self.used = ("object",)
         else:
@@ -350,7 +353,8 @@ class _Objective(torch.nn.Module):
         _, parts = stablepose_loss(
             output, batch, targets, symmetric=c.symmetric, patch_only=warmup,
             fallbacks_on_all=c.fallbacks_on_all or c.method == "pointnet2_sym",
-            axis_center_weight=c.axis_center_weight, balance=c.loss_balance)
+            axis_center_weight=c.axis_center_weight, balance=c.loss_balance,
+            every_slot=self.every_slot)
         used = ("patch",) if warmup else self.used
         return sum(parts[p] for p in used), parts
 

@@ -222,6 +222,32 @@ def test_set_abstraction_reference_path_gives_the_same_loss_and_gradients(data):
         torch.testing.assert_close(fast, reference, rtol=1e-9, atol=1e-12)
 
 
+@pytest.mark.parametrize("objects", [OBJECTS, [OBJECTS[2], OBJECTS[3]]],
+                         ids=["every route", "no group or context term of a box"])
+@pytest.mark.parametrize("fallbacks_on_all", [False, True])
+def test_loss_of_the_used_terms_equals_every_slot_masked(objects, fallbacks_on_all):
+    # stablepose_loss computes the terms it sums; every_slot (the earlier path of
+    # benchmarks/bench_train.py) computes every slot, then masks. The same loss and parameter
+    # gradients, and the same parameters without one: Adam steps a zero gradient (moments,
+    # weight decay) but skips a missing one. In the second batch the box is routed to the
+    # object head, so without fallbacks_on_all no group or context term reads a pose head.
+    batch, targets = make_batch(objects=objects)
+    torch.manual_seed(0)
+    net = StablePoseNet(PROFILE)
+    results = []
+    for every_slot in (True, False):
+        net.zero_grad(set_to_none=True)
+        total, parts = stablepose_loss(net(batch), batch, targets, every_slot=every_slot,
+                                       fallbacks_on_all=fallbacks_on_all)
+        total.backward()
+        results.append([total.detach(), *parts.values(), *(p.grad for p in net.parameters())])
+    assert [g is None for g in results[1]] == [g is None for g in results[0]]
+    assert results[0][0] > 0.01
+    for used, every in zip(*results, strict=True):
+        if every is not None:
+            torch.testing.assert_close(used, every, rtol=1e-6, atol=1e-9)
+
+
 def test_loss_zero_at_truth_with_finite_gradients(data):
     batch, targets = data
     out = _truth_output(batch, targets)
