@@ -11,8 +11,9 @@ process, interleaved.
 - ``kit``: records kept in memory after their first read, the centroids sampled by the
   compiled kernel (``stablepose.model.kernels``), each set abstraction's first layer applied
   once per point and then gathered (``SetAbstraction`` docstring),
-  ``losses.axis_rotation_loss`` from three fields per point, and the loss of the terms
-  the total sums only, one flat row per term.
+  ``losses.axis_rotation_loss`` from three products of two fields per point (one matrix
+  product for every angle), and the loss of the terms the total sums only, one flat row
+  per term.
 
 With ``--method pointnet2`` or ``pointnet2_sym`` (the PointNet++ baselines) the kit's path
 also drops the patches before the network (``train.object_only``), which the earlier one

@@ -71,12 +71,16 @@ def safe_norm(v: torch.Tensor) -> torch.Tensor:
     """Euclidean norm over the last axis, exactly 0 at 0 with a finite (zero) gradient there.
 
     ``torch.linalg.norm`` has a NaN gradient at the zero vector (0/0); here the square root
-    only ever sees values above a tiny threshold (the double-``where`` trick).
+    only ever sees values clamped above a tiny threshold, and the result below it is 0.
     """
-    sq = (v * v).sum(dim=-1)
-    big = sq > _EPS2
-    return torch.where(big, torch.sqrt(torch.where(big, sq, torch.ones_like(sq))),
-                       torch.zeros_like(sq))
+    return _safe_sqrt((v * v).sum(dim=-1))
+
+
+def _safe_sqrt(sq: torch.Tensor) -> torch.Tensor:
+    """:func:`safe_norm` from the squared norms: 0, with a zero gradient, at or below
+    ``_EPS2`` (a rounding below 0 included). The clamp keeps the square root's gradient
+    finite where the ``where`` then zeroes it."""
+    return torch.where(sq > _EPS2, sq.clamp_min(_EPS2).sqrt(), 0.0)
 
 
 def transform(R: torch.Tensor, t: torch.Tensor, x: torch.Tensor) -> torch.Tensor:
@@ -185,24 +189,27 @@ def axis_rotation_loss(axis_point, axis_dir, axis_point_gt, axis_dir_gt, points,
     Returns:
         (...) metres.
     """
-    theta = torch.arange(1, n_angles + 1, dtype=points.dtype,
+    theta = torch.arange(1, n_angles + 1, dtype=torch.float64,
                          device=points.device) * (2 * math.pi / n_angles)   # (A,)
 
     # Rotating x by theta about the line (c, a), with u = x - c (Rodrigues):
-    #   c + R u = [c + (u.a) a] + cos(theta) [u - (u.a) a] + sin(theta) [a x u],
-    # so the difference of the two rotations is d0 + cos d1 + sin d2 for three (..., N, 3)
-    # fields: no rotation matrix, no product per angle.
-    def fields(c, a):                                                      # 3 x (..., N, 3)
+    #   c + R u = x + (cos(theta) - 1) [u - (u.a) a] + sin(theta) [a x u],
+    # so the difference of the two rotations is (cos - 1) r + sin s for the differences r, s
+    # of two (..., N, 3) fields, and its squared norm is linear in their three products per
+    # point: the squared distances at every angle are one matrix product, with no rotation
+    # matrix and no (..., A, N, 3) tensor. In float64, so that where the two terms cancel
+    # no float32 digit of the fields is lost.
+    def fields(c, a):                                                      # 2 x (..., N, 3)
         u = points - c[..., None, :]
         a = a[..., None, :].expand_as(u)
-        along = (u * a).sum(-1, keepdim=True) * a
-        return c[..., None, :] + along, u - along, torch.linalg.cross(a, u)
+        return u - (u * a).sum(-1, keepdim=True) * a, torch.linalg.cross(a, u)
 
-    d0, d1, d2 = (p[..., None, :, :] - g[..., None, :, :]                 # (..., 1, N, 3)
-                  for p, g in zip(fields(axis_point, axis_dir),
-                                  fields(axis_point_gt, axis_dir_gt), strict=True))
-    cos, sin = torch.cos(theta)[:, None, None], torch.sin(theta)[:, None, None]
-    return safe_norm(d0 + cos * d1 + sin * d2).mean(dim=(-1, -2))         # (..., A, N)
+    r, s = (p.double() - g.double() for p, g in zip(
+        fields(axis_point, axis_dir), fields(axis_point_gt, axis_dir_gt), strict=True))
+    products = torch.stack([(r * r).sum(-1), (s * s).sum(-1), (r * s).sum(-1)], -1)  # (.., N, 3)
+    cos_1, sin = torch.cos(theta) - 1, torch.sin(theta)
+    weights = torch.stack([cos_1 * cos_1, sin * sin, 2 * cos_1 * sin])     # (3, A)
+    return _safe_sqrt((products @ weights).to(points.dtype)).mean(dim=(-1, -2))  # (.., N, A)
 
 
 def axis_rotation_by_matrices(axis_point, axis_dir, axis_point_gt, axis_dir_gt, points,
