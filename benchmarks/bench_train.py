@@ -25,7 +25,13 @@ take the same batches (data loading and collation included in the time, as in ``
 the script prints the crops per second of each (median over the steps after the first) and
 the ratio, then how far apart their losses are: at the first step (same weights: rounding
 only) and at any step (float32 rounding grows through the Adam steps). One torch thread,
-as ``train`` uses on a CPU.
+as ``train`` uses on a CPU; the third line, ``kit, 2 threads``, is the kit's path on both
+cores of the 2-core machine (``TrainConfig.num_threads=2``): the same arithmetic split
+between the threads, so its losses differ from the kit's by rounding only.
+
+The earlier path's loss computes the padded slots in the kit's flat layout, which costs it
+about 10 % more than the code before issue 18 (0.31 against 0.27 s a batch of the small
+preset, interleaved): about 2 % of its step, in the ratio's favour.
 
 Run: ``python benchmarks/bench_train.py`` (generates the tiny preset into a temporary
 folder) or ``--data DIR`` for a dataset of ``stablepose generate``.
@@ -50,6 +56,10 @@ from stablepose.data.generate import generate
 from stablepose.model.pointnet2 import SetAbstraction
 from stablepose.model.profiles import get_profile
 from stablepose.prepare import PreparedDataset, PrepareSettings, collate, prepare_dataset
+
+TWO_THREADS = "kit, 2 threads"
+THREADS = {"earlier": 1, "kit": 1, TWO_THREADS: 2}
+"""Torch threads of each path: the kit's path also on both cores of the 2-core machine."""
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -84,18 +94,21 @@ def main(argv: list[str] | None = None) -> None:
         for module in objectives["earlier"].modules():
             if isinstance(module, SetAbstraction):
                 module.reference_path = True
+        objectives[TWO_THREADS] = copy.deepcopy(objectives["kit"])
+        datasets[TWO_THREADS] = datasets["kit"]
         optimizers = {name: torch.optim.Adam(o.parameters(), lr=config.lr,
                                              weight_decay=config.weight_decay)
                       for name, o in objectives.items()}
 
         B, n = config.batch_size, len(datasets["kit"])
         order = np.random.default_rng(config.seed).permutation(max(n, B * args.steps)) % n
-        seconds = {name: [] for name in objectives}
-        differences = []
+        seconds = {name: [] for name in THREADS}
+        differences = {name: [] for name in ("kit", TWO_THREADS)}
         for step in range(args.steps):
             items = order[step * B:(step + 1) * B]
             step_loss = {}
-            for name in ("earlier", "kit"):
+            for name, threads in THREADS.items():
+                torch.set_num_threads(threads)
                 ds = datasets[name]
                 ds.set_epoch(1 + step * B // n)
                 earlier_loss = (mock.patch.object(losses, "axis_rotation_loss",
@@ -108,18 +121,22 @@ def main(argv: list[str] | None = None) -> None:
                                                    targets, args.warmup)
                 seconds[name].append(time.perf_counter() - start)
                 step_loss[name] = total.item()
-            differences.append(abs(step_loss["kit"] - step_loss["earlier"])
-                               / abs(step_loss["earlier"]))
+            torch.set_num_threads(1)
+            for name, against in (("kit", "earlier"), (TWO_THREADS, "kit")):
+                differences[name].append(abs(step_loss[name] - step_loss[against])
+                                         / abs(step_loss[against]))
     # The first step of each path reads the files and warms the allocator: left out.
     rate = {name: B / float(np.median(s[1:])) for name, s in seconds.items()}
     print(f"cpu profile, {args.method}, batch {B}, {args.steps} interleaved steps per path "
-          f"({'warm-up' if args.warmup else 'full'} loss), {n} crops, one thread")
-    print(f"{'path':<8} {'crops/s':>8}")
+          f"({'warm-up' if args.warmup else 'full'} loss), {n} crops")
+    print(f"{'path':<15} {'crops/s':>8} {'/ earlier':>9}")
     for name, r in rate.items():
-        print(f"{name:<8} {r:8.1f}")
+        print(f"{name:<15} {r:8.1f} {r / rate['earlier']:9.2f}")
     print(f"ratio kit / earlier: {rate['kit'] / rate['earlier']:.2f}")
-    print(f"losses: relative difference {differences[0]:.1e} at the first step, at most "
-          f"{max(differences):.1e} over the {args.steps} steps")
+    for name, against in (("kit", "earlier"), (TWO_THREADS, "kit")):
+        d = differences[name]
+        print(f"losses, {name} against {against}: relative difference {d[0]:.1e} at the "
+              f"first step, at most {max(d):.1e} over the {args.steps} steps")
 
 
 if __name__ == "__main__":
