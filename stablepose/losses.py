@@ -533,11 +533,13 @@ def stablepose_loss(output: NetworkOutput, batch: PatchBatch, targets: PoseTarge
             r = obj[i]
             c, a, pts = axis_c[r], axis_a[r], posed[r]
             rot = axis_rotation_loss(axis_point[i], axis_dir[i], c, a, pts, n_angles)
-            if bool(flip[r].any()):
+            f = torch.nonzero(flip[r])[:, 0]
+            if len(f):
                 # Eq. (8) is signed: a rotation about -a is the inverse one. For an object
                 # whose symmetries reverse the axis, -a is as right as a: take the better.
-                reversed_ = axis_rotation_loss(axis_point[i], -axis_dir[i], c, a, pts, n_angles)
-                rot = torch.where(flip[r], torch.minimum(rot, reversed_), rot)
+                reversed_ = axis_rotation_loss(axis_point[i[f]], -axis_dir[i[f]], c[f], a[f],
+                                               pts[f], n_angles)
+                rot = rot.index_put((f,), torch.minimum(rot[f], reversed_))
             if axis_center_weight:
                 rot = rot + axis_center_weight * safe_norm(axis_point[i] - c)
             loss = loss.index_put((i,), rot)

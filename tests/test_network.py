@@ -427,6 +427,17 @@ def test_axis_loss_ignores_the_axis_sign_only_for_flip_symmetric_objects(data):
     with_flip, _ = stablepose_loss(flipped, batch, flip_all)
     assert plain.item() > 1e-3
     assert with_flip.item() < 1e-5
+    # Per object: two cylinders, the first axis reversed; only its own axis_flip forgives it.
+    two, two_targets = make_batch(objects=[OBJECTS[2], OBJECTS[2]])
+    out = _truth_output(two, two_targets)
+    sign = torch.tensor([-1.0, 1.0])
+    first_reversed = replace(out, group_axis_dir=out.group_axis_dir * sign[:, None, None],
+                             context_axis_dir=out.context_axis_dir * sign[:, None],
+                             object_axis_dir=out.object_axis_dir * sign[:, None])
+    for flips, forgiven in (([True, False], True), ([False, True], False)):
+        total, _ = stablepose_loss(first_reversed, two,
+                                   replace(two_targets, axis_flip=torch.tensor(flips)))
+        assert (total.item() < 1e-5) == forgiven, (flips, total.item())
     with pytest.raises(ValueError, match="axis_flip"):
         replace(targets, axis_flip=torch.ones(B + 1, dtype=bool)).check(batch)
 
