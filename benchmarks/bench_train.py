@@ -29,9 +29,11 @@ as ``train`` uses on a CPU; the third line, ``kit, 2 threads``, is the kit's pat
 cores of the 2-core machine (``TrainConfig.num_threads=2``): the same arithmetic split
 between the threads, so its losses differ from the kit's by rounding only.
 
-The earlier path's loss computes the padded slots in the kit's flat layout, which costs it
-about 10 % more than the code before issue 18 (0.31 against 0.27 s a batch of the small
-preset, interleaved): about 2 % of its step, in the ratio's favour.
+The earlier path's loss is the kit's code with every slot (``every_slot=True``): the flat
+layout costs it time, the kit's other changes to the loss (the reversed axis only where it
+is used, one ``where`` in ``safe_norm``) save some. Against the code before issue 18, in one
+process, interleaved, the two balance: 0.28 and 0.42 s against 0.30 and 0.40 s a batch of
+the small preset (forward and backward, two runs).
 
 Run: ``python benchmarks/bench_train.py`` (generates the tiny preset into a temporary
 folder) or ``--data DIR`` for a dataset of ``stablepose generate``.
