@@ -3,13 +3,17 @@ process, interleaved.
 
 - ``earlier``: every item re-reads its record's ``.npz`` file, each set abstraction
   samples its centroids with the torch loop and gathers ``[xyz - centroid, features]`` for
-  every neighbour before its first layer, and
+  every neighbour before its first layer,
   the continuous-symmetry loss rotates the points by a matrix per angle
-  (``losses.axis_rotation_by_matrices``): the kit's path before issue 18;
+  (``losses.axis_rotation_by_matrices``), and the loss is computed for every slot (padded
+  patches and groups, groups of objects routed to a fallback), then masked
+  (``stablepose_loss(every_slot=True)``): the kit's path before issue 18;
 - ``kit``: records kept in memory after their first read, the centroids sampled by the
   compiled kernel (``stablepose.model.kernels``), each set abstraction's first layer applied
-  once per point and then gathered (``SetAbstraction`` docstring), and
-  ``losses.axis_rotation_loss`` from three fields per point.
+  once per point and then gathered (``SetAbstraction`` docstring),
+  ``losses.axis_rotation_loss`` from three products of two fields per point (one matrix
+  product for every angle), and the loss of the terms the total sums only, one flat row
+  per term.
 
 With ``--method pointnet2`` or ``pointnet2_sym`` (the PointNet++ baselines) the kit's path
 also drops the patches before the network (``train.object_only``), which the earlier one
@@ -21,7 +25,15 @@ take the same batches (data loading and collation included in the time, as in ``
 the script prints the crops per second of each (median over the steps after the first) and
 the ratio, then how far apart their losses are: at the first step (same weights: rounding
 only) and at any step (float32 rounding grows through the Adam steps). One torch thread,
-as ``train`` uses on a CPU.
+as ``train`` uses on a CPU; the third line, ``kit, 2 threads``, is the kit's path on both
+cores of the 2-core machine (``TrainConfig.num_threads=2``): the same arithmetic split
+between the threads, so its losses differ from the kit's by rounding only.
+
+The earlier path's loss is the kit's code with every slot (``every_slot=True``): the flat
+layout costs it time, the kit's other changes to the loss (the reversed axis only where it
+is used, one ``where`` in ``safe_norm``) save some. Against the code before issue 18, in one
+process, interleaved, the two balance: 0.28 and 0.42 s against 0.30 and 0.40 s a batch of
+the small preset (forward and backward, two runs).
 
 Run: ``python benchmarks/bench_train.py`` (generates the tiny preset into a temporary
 folder) or ``--data DIR`` for a dataset of ``stablepose generate``.
@@ -46,6 +58,10 @@ from stablepose.data.generate import generate
 from stablepose.model.pointnet2 import SetAbstraction
 from stablepose.model.profiles import get_profile
 from stablepose.prepare import PreparedDataset, PrepareSettings, collate, prepare_dataset
+
+TWO_THREADS = "kit, 2 threads"
+THREADS = {"earlier": 1, "kit": 1, TWO_THREADS: 2}
+"""Torch threads of each path: the kit's path also on both cores of the 2-core machine."""
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -76,21 +92,25 @@ def main(argv: list[str] | None = None) -> None:
         objectives = {"kit": training._Objective(training._build_model(config), config)}
         objectives["earlier"] = copy.deepcopy(objectives["kit"])
         objectives["earlier"].object_only = False
+        objectives["earlier"].every_slot = True
         for module in objectives["earlier"].modules():
             if isinstance(module, SetAbstraction):
                 module.reference_path = True
+        objectives[TWO_THREADS] = copy.deepcopy(objectives["kit"])
+        datasets[TWO_THREADS] = datasets["kit"]
         optimizers = {name: torch.optim.Adam(o.parameters(), lr=config.lr,
                                              weight_decay=config.weight_decay)
                       for name, o in objectives.items()}
 
         B, n = config.batch_size, len(datasets["kit"])
         order = np.random.default_rng(config.seed).permutation(max(n, B * args.steps)) % n
-        seconds = {name: [] for name in objectives}
-        differences = []
+        seconds = {name: [] for name in THREADS}
+        differences = {name: [] for name in ("kit", TWO_THREADS)}
         for step in range(args.steps):
             items = order[step * B:(step + 1) * B]
             step_loss = {}
-            for name in ("earlier", "kit"):
+            for name, threads in THREADS.items():
+                torch.set_num_threads(threads)
                 ds = datasets[name]
                 ds.set_epoch(1 + step * B // n)
                 earlier_loss = (mock.patch.object(losses, "axis_rotation_loss",
@@ -103,18 +123,22 @@ def main(argv: list[str] | None = None) -> None:
                                                    targets, args.warmup)
                 seconds[name].append(time.perf_counter() - start)
                 step_loss[name] = total.item()
-            differences.append(abs(step_loss["kit"] - step_loss["earlier"])
-                               / abs(step_loss["earlier"]))
+            torch.set_num_threads(1)
+            for name, against in (("kit", "earlier"), (TWO_THREADS, "kit")):
+                differences[name].append(abs(step_loss[name] - step_loss[against])
+                                         / abs(step_loss[against]))
     # The first step of each path reads the files and warms the allocator: left out.
     rate = {name: B / float(np.median(s[1:])) for name, s in seconds.items()}
     print(f"cpu profile, {args.method}, batch {B}, {args.steps} interleaved steps per path "
-          f"({'warm-up' if args.warmup else 'full'} loss), {n} crops, one thread")
-    print(f"{'path':<8} {'crops/s':>8}")
+          f"({'warm-up' if args.warmup else 'full'} loss), {n} crops")
+    print(f"{'path':<15} {'crops/s':>8} {'/ earlier':>9}")
     for name, r in rate.items():
-        print(f"{name:<8} {r:8.1f}")
+        print(f"{name:<15} {r:8.1f} {r / rate['earlier']:9.2f}")
     print(f"ratio kit / earlier: {rate['kit'] / rate['earlier']:.2f}")
-    print(f"losses: relative difference {differences[0]:.1e} at the first step, at most "
-          f"{max(differences):.1e} over the {args.steps} steps")
+    for name, against in (("kit", "earlier"), (TWO_THREADS, "kit")):
+        d = differences[name]
+        print(f"losses, {name} against {against}: relative difference {d[0]:.1e} at the "
+              f"first step, at most {max(d):.1e} over the {args.steps} steps")
 
 
 if __name__ == "__main__":
