@@ -287,16 +287,16 @@ class StablePoseEstimator:
     """
 
     def __init__(self, model, icp: bool = False, min_valid_px: int = 50, seed: int = 0):
+        from stablepose.model.pointnet2 import fold_batch_norm
         from stablepose.train import load_run
 
         self.min_valid_px = integer(min_valid_px, "min_valid_px", 1)
-        from stablepose.model.pointnet2 import fold_batch_norm
-
         self.net, self.config = load_run(Path(model))
         # The trained network with its BatchNorms folded into the layers before them: the
         # same outputs to float rounding, an inference pass without one of its passes per
         # layer (on 80 test crops, one process: the network 33.6 -> 30.7 ms an object, the
-        # poses after ICP equal to 2e-13).
+        # poses after ICP equal to 2e-13). A copy made here: a later change to ``self.net``
+        # does not reach it.
         self._inference_net = fold_batch_norm(self.net)
         self.icp = bool(icp)
         self.seed = int(seed)

@@ -1,6 +1,7 @@
 """Compiled (numba) kernels of the geometric core around patch extraction: the normals of an
-organized cloud, for :mod:`stablepose.camera`, and ICP's two steps (search and motion), for
-:mod:`stablepose.refine` (patch extraction's own are in :mod:`stablepose.patches.kernels`).
+organized cloud, for :mod:`stablepose.camera`, and ICP for :mod:`stablepose.refine` (its
+searches, its step, and each stage as one loop over both: :func:`icp_stage`); patch
+extraction's own are in :mod:`stablepose.patches.kernels`.
 
 **Organized normals.** :func:`organized_normals` is ``camera.organized_normals``' numpy path
 (the reference, ``compiled=False``) in one pass over the pixels, with the same arithmetic in
@@ -17,7 +18,7 @@ hundreds of points each and a k-d tree is faster (:func:`build_tree`, :func:`tre
 median splits of the widest axis, depth-first search that skips a far side beyond the best
 distance found); smaller cells searched shell by shell, nearest first, were tried for the
 wide stages and were slower than a tree (on 80 test crops, ICP 65 against 61 ms an object
-with cells a quarter of the distance, 80 with half).
+with cells a quarter of the distance, 80 with half, against Open3D's tree then).
 
 **The step.** Given the model points at the current pose and each one's nearest scene
 point, one pass over the pairs within the correspondence distance sums what the closed-form
@@ -106,10 +107,13 @@ def facing_points(T, points, normals):
 
 @_jit
 def even_stride(count, at_most):
-    """Indices of at most ``at_most`` (>= 2) of ``count`` items, evenly spread, all when
-    fewer: ``np.linspace(0, count - 1, at_most).round()``, the same numbers."""
+    """Indices of at most ``at_most`` of ``count`` items, evenly spread, all when fewer:
+    ``np.linspace(0, count - 1, at_most).round()``, the same numbers (none for
+    ``at_most <= 0``, the first for 1)."""
     if count <= at_most:
         return np.arange(count)
+    if at_most <= 1:
+        return np.zeros(max(at_most, 0), dtype=np.int64)
     step = (count - 1) / (at_most - 1)
     index = np.empty(at_most, dtype=np.int64)
     for i in range(at_most):

@@ -10,8 +10,8 @@ aligns the pairs: the closed forms of Open3D's ``TransformationEstimationPointTo
 Open3D calls need a point cloud and a pair list built for every iteration, which cost as much
 as the search: on 80 test crops, ICP 82 -> 64 ms an object, the same poses to 1e-13). Each
 stage runs as one compiled loop (``kernels.icp_stage``: culling, search and step without a
-return to Python between iterations; on 80 test crops ICP 44.5 -> 35.8 ms an object, the
-poses equal to 2e-14).
+return to Python between iterations; on 80 test crops, another run at another load, ICP
+44.5 -> 35.8 ms an object, the poses equal to 2e-14).
 The *model* is the source and the *scene* the target, so the result maps model to camera,
 like ``T_m2c``.
 
@@ -44,13 +44,13 @@ Three details matter for a partial view of a complete model:
   (PPF screens five hypotheses per crop, StablePose up to three, or six on its object
   fallback; see below): a k-d tree for the wide stages, and for the short distances of the
   fine stages and the fit scores a grid of cells as wide as the distance
-  (:mod:`stablepose.kernels`; on 80 test crops ICP 1.43x faster than with the tree
+  (:mod:`stablepose.kernels`; on 80 test crops ICP 1.43x faster than with Open3D's tree
   alone, the same poses to 1e-13). The tree is the kit's own compiled one (leaves of
   ``TREE_LEAF_SIZE`` points, split by median selection): on the wide stages' queries of 11
   test crops 125 us a search of 150 points against 178 us with Open3D's ``open3d.core.nns``
   tree (the same neighbours), whose call also converts every query array to and from its
   tensors, and 0.66 ms to build on 3 500 points; on 80 test crops ICP 49 -> 37 ms an object
-  (1.32x), the same poses to the bit. The coarse
+  (1.32x, one run), the same poses to the bit. The coarse
   stages search at most ``MAX_SCENE_POINTS`` scene points (an even stride through the crop's
   pixels) and align at most ``COARSE_MODEL_POINTS`` model points; the last stage and the
   fitness use every point, which keeps the precision. A stage ends after ``iterations`` or
@@ -165,7 +165,7 @@ def check_cloud(points, normals, name: str, min_points: int = 1):
     Raises:
         ValueError: wrong shape, too few points, NaN/inf, or a zero-length normal.
     """
-    p = np.asarray(points, dtype=np.float64)
+    p = np.ascontiguousarray(points, dtype=np.float64)     # C order: one kernel signature
     if p.ndim != 2 or p.shape[1] != 3:
         raise ValueError(f"{name}_points: expected shape (N, 3), found {p.shape}")
     if len(p) < min_points:

@@ -225,8 +225,8 @@ def test_set_abstraction_reference_path_gives_the_same_loss_and_gradients(data):
 def test_folded_batch_norm_gives_the_networks_outputs(data):
     """``fold_batch_norm`` (the estimator's inference copy): every output of the eval-mode
     network, in float64, on both set-abstraction paths, with BatchNorm statistics and affine
-    parameters far from their initial values; the original is left as it was, and a
-    module in training mode is refused."""
+    parameters far from their initial values; the original is left as it was, the global
+    random generator too, and a module in training mode is refused."""
     batch = _float64(data[0])
     torch.manual_seed(0)
     net = StablePoseNet(PROFILE).double()
@@ -251,6 +251,11 @@ def test_folded_batch_norm_gives_the_networks_outputs(data):
             torch.testing.assert_close(getattr(found, name), value, rtol=1e-9, atol=1e-11)
     with pytest.raises(ValueError, match="eval mode"):
         SharedMLP(3, (8,)).train().fold()
+    torch.manual_seed(3)
+    drawn = torch.rand(3)
+    torch.manual_seed(3)
+    fold_batch_norm(net)                          # draws nothing from the global generator
+    torch.testing.assert_close(torch.rand(3), drawn)
 
 
 @pytest.mark.parametrize("objects", [OBJECTS, [OBJECTS[2], OBJECTS[3]]],

@@ -242,19 +242,24 @@ def test_bad_input_gives_empty_result_or_value_error(compiled):
 
 
 @pytest.mark.parametrize("compiled", [True, False])
-def test_nan_points_never_join_a_patch(compiled):
-    """A tilted plane with NaN sprinkled in x, y or z, all marked valid."""
-    rows, cols = np.mgrid[0:96, 0:128].astype(np.float64)
-    depth = 0.6 + 0.001 * rows
-    camera = Camera.from_intrinsics(500.0, 500.0, 64.0, 48.0, 128, 96)
+@pytest.mark.parametrize("shape", [(96, 128), (480, 640)])
+def test_nan_points_never_join_a_patch(compiled, shape):
+    """A tilted plane with NaN or inf sprinkled in x, y or z, all marked valid: on a crop
+    (small cells, every pixel in the cell sums) and on a full frame (20 px cells whose sums
+    skip every other row and column, so a bad pixel may sit in a usable cell)."""
+    H, W = shape
+    rows, cols = np.mgrid[0:H, 0:W].astype(np.float64)
+    depth = 0.6 + 0.001 * rows * 96 / H
+    camera = Camera.from_intrinsics(500.0 * W / 128, 500.0 * W / 128, W / 2, H / 2, W, H)
     pts, _ = depth_to_points(depth, camera)
     rng = np.random.default_rng(0)
-    bad = rng.random((96, 128)) < 0.02
-    pts[bad, rng.integers(0, 3, int(bad.sum()))] = np.nan
-    patches = extract_patches(pts, np.ones((96, 128), dtype=bool), compiled=compiled)
+    bad = rng.random((H, W)) < 0.02
+    pts[bad, rng.integers(0, 3, int(bad.sum()))] = rng.choice([np.nan, np.inf], int(bad.sum()))
+    patches = extract_patches(pts, np.ones((H, W), dtype=bool), compiled=compiled)
     assert len(patches) == 1 and patches[0].kind == "plane"
     assert np.all(np.isfinite(patches[0].points))
-    assert patches[0].size > 0.8 * 96 * 128
+    assert not np.isin(patches[0].pixels, np.flatnonzero(bad)).any()
+    assert patches[0].size > 0.8 * H * W
 
 
 def test_depth_at_or_below_zero_never_joins_a_patch_on_either_path():

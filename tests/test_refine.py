@@ -361,7 +361,7 @@ def test_tree_search_finds_the_nearest_point_within_the_distance(leaf_size, dist
         nearest = gaps[within, index[within]]                    # a point at that distance
         np.testing.assert_allclose(nearest, gaps[within].min(axis=1), rtol=1e-12)
         assert np.all(np.isinf(squared[~within])) and np.all(index[~within] == -1)
-        assert sorted(tree[4]) == list(range(len(cloud)))          # every point in one leaf
+        assert sorted(tree[4]) == list(range(len(cloud)))          # order: a permutation
         if cloud is points:                      # both cases occur
             assert 0 < within.sum() < len(queries) or distance == 1.0
 
@@ -371,8 +371,8 @@ def test_even_stride_is_linspace_rounded():
     (the ICP loop's coarse model points and the coarse scene), all items when fewer."""
     from stablepose.kernels import even_stride
 
-    for at_most in (2, 7, 150, 4000):
-        for count in [*range(1, 400), 4001, 8703, 12345]:
+    for at_most in (0, 1, 2, 7, 150, 4000):
+        for count in [*range(0, 400), 4001, 8703, 12345]:
             expected = (np.arange(count) if count <= at_most
                         else np.linspace(0, count - 1, at_most).round().astype(int))
             np.testing.assert_array_equal(even_stride(count, at_most), expected)

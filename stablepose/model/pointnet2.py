@@ -184,10 +184,9 @@ class SharedMLP(nn.Module):
             if not isinstance(norm, nn.BatchNorm1d):
                 continue                                        # folded already
             scale = norm.weight / torch.sqrt(norm.running_var + norm.eps)
-            folded = nn.Linear(linear.in_features, linear.out_features).to(linear.weight)
-            folded.weight.copy_(linear.weight * scale[:, None])
-            folded.bias.copy_(norm.bias - norm.running_mean * scale)
-            self.net[i], self.net[i + 1] = folded, nn.Identity()
+            linear.weight.mul_(scale[:, None])       # in place: no new layer, no random init
+            linear.bias = nn.Parameter(norm.bias - norm.running_mean * scale)
+            self.net[i + 1] = nn.Identity()
 
 
 class SetAbstraction(nn.Module):

@@ -1,9 +1,9 @@
 """Compiled (numba) kernels for the per-pixel stages of :mod:`stablepose.patches.organized`.
 
-Each kernel does in one pass over the image what the numpy path does in several full-image
-array operations: the depth screen (``z > 0``) inside every kernel, the cell sums and
-depth-jump test (step 1), and the pixel assignment (step 6) together with the grouping of the
-labelled pixels and their points by patch. They compute the same
+Each kernel does in one pass over the image what the numpy path does in several full-image array
+operations: the screen of unusable pixels (non-finite, or ``z <= 0``) inside the per-pixel
+kernels, the cell sums and depth-jump test (step 1), and the pixel assignment (step 6) together
+with the grouping of the labelled pixels and their points by patch. They compute the same
 quantities in the same way (the numpy path stays the reference, and the tests hold the two to
 the same labels); only the order of floating-point summation differs. Compiled on first use
 and cached on disk (``cache=True``), so a later process loads them in milliseconds.
@@ -15,7 +15,7 @@ from __future__ import annotations
 import numba
 import numpy as np
 
-__all__ = ["cell_fits", "compatible_components", "any_usable", "assign_labels", "label_pixels"]
+__all__ = ["cell_fits", "compatible_components", "any_usable", "label_pixels"]
 
 _jit = numba.njit(cache=True, nogil=True)
 
@@ -26,9 +26,9 @@ def cell_fits(p, valid, c, stride, depth_jump, min_count):
 
     Args:
         p: (gh c, gw c, 3) float64 points; valid: (gh c, gw c) bool; a pixel is used where
-            it is valid and its ``z > 0`` (the kernels screen depth themselves).
+            it is valid, finite and ``z > 0`` (the kernels screen the points themselves).
         c, stride: cell side and statistics stride, pixels; depth_jump: relative jump limit;
-        min_count: valid strided pixels a usable cell needs.
+        min_count: usable strided pixels a usable cell needs.
 
     Returns:
         ``count`` (C,) float64 usable strided pixels; ``s1`` (C, 3) and ``s2`` (C, 3, 3) their
@@ -128,8 +128,9 @@ def _smallest_eig(a00, a11, a22, a01, a02, a12):
 
 @_jit
 def _usable(p, valid, r, q):
-    """A pixel joins the statistics and the patches: ``valid`` and ``z > 0`` (NaN fails)."""
-    return valid[r, q] and p[r, q, 2] > 0
+    """A pixel joins the statistics and the patches: ``valid``, finite and ``z > 0``."""
+    return (valid[r, q] and p[r, q, 2] > 0 and np.isfinite(p[r, q, 0])
+            and np.isfinite(p[r, q, 1]) and np.isfinite(p[r, q, 2]))
 
 
 @_jit
@@ -184,12 +185,12 @@ def _near_models(cell_label, near):
 
 
 @_jit
-def assign_labels(p, valid, c, cell_label, near, is_plane, normal, offset, axis_point, axis_dir,
-                  radius, pixel_k, sigma_coeff, sigma_margin):
-    """Step 6's pixel labels ``(gh c, gw c)`` int32 (-1: none).
+def label_pixels(p, valid, c, height, width, cell_label, near, is_plane, normal, offset,
+                 axis_point, axis_dir, radius, pixel_k, sigma_coeff, sigma_margin):
+    """Step 6 and the grouping by patch in one pass: every model's pixels and their points.
 
     Args:
-        p, valid, c: as for :func:`cell_fits`.
+        p, valid, c: as for :func:`cell_fits`; height, width: the image before padding.
         cell_label: (gh, gw) int32, the model whose interior holds the cell, -1 if none.
         near: (K, gh, gw) bool, cells on or next to model ``k``'s region.
         is_plane: (K,) bool; normal (K, 3), offset (K,) for planes; axis_point (K, 3),
@@ -197,43 +198,11 @@ def assign_labels(p, valid, c, cell_label, near, is_plane, normal, offset, axis_
         pixel_k, sigma_coeff, sigma_margin: the tolerance ``pixel_k (sigma_coeff z^2 +
             sigma_margin)``.
 
-    An interior cell's usable pixels (``valid`` and ``z > 0``) take its label. A border-band
-    cell (near a region, held by none) gives each usable pixel the nearest near model within
-    the tolerance (first on ties); other pixels get -1.
-    """
-    gh, gw = cell_label.shape
-    candidates, n_candidates = _near_models(cell_label, near)
-    labels = np.full(p.shape[:2], -1, dtype=np.int32)
-    for r in range(gh * c):
-        gi = r // c
-        for gj in range(gw):
-            own, cell = cell_label[gi, gj], gi * gw + gj
-            m = n_candidates[cell]
-            if own < 0 and m == 0:
-                continue
-            for q in range(gj * c, gj * c + c):
-                if not _usable(p, valid, r, q):
-                    continue
-                if own >= 0:
-                    labels[r, q] = own
-                else:
-                    z = p[r, q, 2]
-                    labels[r, q] = _nearest_model(
-                        p[r, q, 0], p[r, q, 1], z, candidates[cell], m, is_plane, normal,
-                        offset, axis_point, axis_dir, radius,
-                        pixel_k * (sigma_coeff * z * z + sigma_margin))
-    return labels
-
-
-@_jit
-def label_pixels(p, valid, c, height, width, cell_label, near, is_plane, normal, offset,
-                 axis_point, axis_dir, radius, pixel_k, sigma_coeff, sigma_margin):
-    """Step 6 and the grouping by patch in one pass: every model's pixels and their points.
-
-    The labels of :func:`assign_labels` (same arguments; ``height, width``: the image
-    before padding), never written as an image: each labelled pixel goes straight to its
-    model's run, in raster order. A model's run is sized for every pixel of its interior
-    and border-band cells (pages never written are never allocated).
+    An interior cell's usable pixels take its model. A border-band cell (near a region,
+    held by none) gives each usable pixel the nearest near model within the tolerance (the
+    first on ties), or none. No label image is written: each labelled pixel goes straight to
+    its model's run, in raster order; a model's run is sized for every pixel of its interior
+    and border-band cells.
 
     Returns ``start`` (K,) int64, ``stop`` (K,) int64, ``pixels`` (N,) int64 flat indices
     ``row * width + col`` and ``points`` (N, 3) float64: model ``k`` owns

@@ -20,7 +20,8 @@ Odometry" (IROS 2018), written from the paper's description in numpy:
    (``cos >= grow_cos``) and each centroid lies near the other's plane. Because the test is
    symmetric and between neighbours (as in CAPE, so a region can follow a cylinder's gently
    turning normals), the region grown from a seed is its connected component in the graph
-   of compatible cells: found once for all seeds with ``scipy.sparse.csgraph``.
+   of compatible cells: found once for all seeds (a labelling of the link graph drawn on an
+   image, ``scipy.ndimage.label``; compiled: a union-find over the links).
 4. **Plane or cylinder.** A region whose merged scatter has ``l1 / l0 > plane_ratio`` is a
    plane. Otherwise, with at least ``min_cylinder_cells`` cells, a cylinder is tried: axis =
    smallest eigenvector of ``sum n n^T`` of the cell normals (the covariance of
@@ -31,8 +32,9 @@ Odometry" (IROS 2018), written from the paper's description in numpy:
 5. **Merging.** Planes close on the cell grid with agreeing normals and offsets are merged.
 6. **Pixels.** Cells well inside a region keep all their pixels. Pixels of the cells along a
    region's border, and of the cells just outside it, go to the nearest model within
-   ``pixel_k * sigma(z)``, all in one vectorised pass per model. Models are refit on their
-   final pixels.
+   ``pixel_k * sigma(z)`` (numpy: one vectorised pass per model; compiled: one pass over the
+   image that also groups the pixels and points by model). Models are refit on their final
+   pixels.
 
 Patches are returned largest first (ties: smallest first pixel). The steps are public one
 by one too (:func:`cell_statistics`, :func:`compatible_components`, :func:`seed_regions`,
@@ -190,8 +192,8 @@ def depth_sigma(z, params: PatchParams) -> np.ndarray:
 
 def _check_input(points, valid, screen: bool = True) -> tuple[np.ndarray, np.ndarray]:
     """The points as float64 and the pixels to use: ``valid`` (default all) and, with
-    ``screen``, ``z > 0``. The compiled kernels screen depth themselves, in the passes they
-    make anyway, so the compiled path leaves it to them (``screen=False``)."""
+    ``screen``, finite with ``z > 0``. The compiled kernels screen the points themselves, in
+    the passes they make anyway, so the compiled path leaves it to them (``screen=False``)."""
     p = np.asarray(points, dtype=np.float64)
     if p.ndim != 3 or p.shape[2] != 3:
         raise ValueError(f"points: expected an organized cloud (H, W, 3), found shape {p.shape}")
@@ -202,13 +204,10 @@ def _check_input(points, valid, screen: bool = True) -> tuple[np.ndarray, np.nda
                              f"found {v.shape}")
     if not screen:
         return p, (np.ones(p.shape[:2], dtype=bool) if valid is None
-                   else np.asarray(v, dtype=bool))
-    # Only z is screened here (one cheap pass). A pixel with a non-finite x or y makes its
-    # cell's sums non-finite, so the cell is never usable, and its distance to any model is
-    # NaN, so it is never assigned: it cannot end up in a patch either way.
+                   else np.ascontiguousarray(v, dtype=bool))
     with np.errstate(invalid="ignore"):
-        finite = p[..., 2] > 0
-    return p, finite if valid is None else np.logical_and(finite, v, out=finite)
+        usable = (p[..., 2] > 0) & np.isfinite(p).all(axis=2)
+    return p, usable if valid is None else np.logical_and(usable, v, out=usable)
 
 
 @dataclass
@@ -663,7 +662,7 @@ def _kernel_models(models: list) -> tuple:
     (K,)``, ``axis_point (K, 3)``, ``axis_dir (K, 3)``, ``radius (K,)`` (rows of the other kind
     zero)."""
     K = len(models)
-    is_plane = np.array([kind == "plane" for kind, _, _ in models])
+    is_plane = np.array([kind == "plane" for kind, _, _ in models], dtype=bool)
     normal, axis_point, axis_dir = np.zeros((K, 3)), np.zeros((K, 3)), np.zeros((K, 3))
     offset, radius = np.zeros(K), np.zeros(K)
     for k, (kind, _, model) in enumerate(models):
@@ -679,13 +678,14 @@ def _assign_pixels(p: np.ndarray, valid: np.ndarray, cells: _Cells, models: list
                    params: PatchParams, compiled: bool) -> np.ndarray:
     """Pixel labels ``(gh c, gw c)`` int32 (-1: none): whole interior cells plus refined
     borders."""
+    if compiled:                  # the compiled pass's pixels by model, as an image
+        labels = np.full(valid.shape, -1, dtype=np.int32)
+        for k, (pixels, _) in enumerate(_model_pixels(p, valid, *valid.shape, cells, models,
+                                                      params, compiled)):
+            labels.flat[pixels] = k
+        return labels
     c = cells.size
     cell_label, near = _label_inputs(cells, models)
-    if compiled:
-        from stablepose.patches import kernels
-
-        return kernels.assign_labels(p, valid, c, cell_label, near, *_kernel_models(models),
-                                     params.pixel_k, params.sigma_coeff, params.sigma_margin)
     gh, gw = cells.gh, cells.gw
     labels = np.where(valid.reshape(gh, c, gw, c),
                       cell_label[:, None, :, None], np.int32(-1))
