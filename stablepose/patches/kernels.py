@@ -129,8 +129,9 @@ def _smallest_eig(a00, a11, a22, a01, a02, a12):
 @_jit
 def _usable(p, valid, r, q):
     """A pixel joins the statistics and the patches: ``valid``, finite and ``z > 0``."""
-    return (valid[r, q] and p[r, q, 2] > 0 and np.isfinite(p[r, q, 0])
-            and np.isfinite(p[r, q, 1]) and np.isfinite(p[r, q, 2]))
+    # x 0 is 0 for a finite x and NaN for NaN or inf (a sum of finite metres stays finite).
+    return (valid[r, q] and p[r, q, 2] > 0
+            and (p[r, q, 0] + p[r, q, 1] + p[r, q, 2]) * 0.0 == 0.0)
 
 
 @_jit
