@@ -205,8 +205,9 @@ def _check_input(points, valid, screen: bool = True) -> tuple[np.ndarray, np.nda
     if not screen:
         return p, (np.ones(p.shape[:2], dtype=bool) if valid is None
                    else np.ascontiguousarray(v, dtype=bool))
-    with np.errstate(invalid="ignore"):
-        usable = (p[..., 2] > 0) & np.isfinite(p).all(axis=2)
+    # The kernels' test: a sum of finite metres is finite, any NaN or inf makes it not.
+    with np.errstate(invalid="ignore", over="ignore"):
+        usable = (p[..., 2] > 0) & np.isfinite(p[..., 0] + p[..., 1] + p[..., 2])
     return p, usable if valid is None else np.logical_and(usable, v, out=usable)
 
 
