@@ -203,7 +203,8 @@ def label_pixels(p, valid, c, height, width, cell_label, near, is_plane, normal,
     held by none) gives each usable pixel the nearest near model within the tolerance (the
     first on ties), or none. No label image is written: each labelled pixel goes straight to
     its model's run, in raster order; a model's run is sized for every pixel of its interior
-    and border-band cells.
+    and border-band cells (at most ten times the image's pixels in all: the regions are
+    disjoint, and a region's ring of cells is at most nine times its size).
 
     Returns ``start`` (K,) int64, ``stop`` (K,) int64, ``pixels`` (N,) int64 flat indices
     ``row * width + col`` and ``points`` (N, 3) float64: model ``k`` owns
