@@ -136,7 +136,8 @@ def _usable(p, valid, r, q):
 
 @_jit
 def any_usable(p, valid):
-    """Whether any pixel is usable (``valid`` and ``z > 0``); stops at the first one."""
+    """Whether any pixel is usable (:func:`_usable`: valid, finite, ``z > 0``); stops at the
+    first one."""
     for r in range(valid.shape[0]):
         for q in range(valid.shape[1]):
             if _usable(p, valid, r, q):

@@ -770,23 +770,21 @@ def _noise_adapted_cell_size(cells: _Cells, params: PatchParams, max_size: int) 
 def _cells_of(p: np.ndarray, valid: np.ndarray, params: PatchParams, compiled: bool):
     """Step 1 with the cell size chosen: (cells, padded points, padded valid), or None.
 
-    None when no usable pixel (valid, ``z > 0``) remains or the image is smaller than one
+    None when no usable pixel (valid, finite, ``z > 0``) remains or the image is smaller than one
     cell. The kernels of the compiled path take C-ordered points (a crop's view is copied).
     """
     H, W = valid.shape
     c = auto_cell_size(H, W) if params.cell_size is None else params.cell_size
     if H < c or W < c:
         return None
+    p0, valid0 = (np.ascontiguousarray(p), valid) if compiled else (p, valid)
     if compiled:
         from stablepose.patches import kernels
 
-        p0, valid0 = np.ascontiguousarray(p), valid
         if not kernels.any_usable(p0, valid0):
             return None
     elif not valid.any():
         return None
-    else:
-        p0, valid0 = p, valid
     stride = (2 if c >= 16 else 1) if params.stats_stride is None else params.stats_stride
     if c % stride:
         raise ValueError(f"params.stats_stride: must divide the cell size {c}, found {stride}")
