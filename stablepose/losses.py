@@ -55,11 +55,21 @@ __all__ = [
     "safe_norm", "transform", "axis_angle_matrix",
     "point_to_point", "point_to_plane", "point_to_axis", "axis_rotation_loss",
     "assign_hypotheses", "assigned_sum", "best_match", "best_of",
-    "PoseTargets", "stablepose_loss", "dense_point_loss", "BALANCES",
+    "PoseTargets", "stablepose_loss", "dense_point_loss", "BALANCES", "PATCH_DISTANCES",
 ]
 
 BALANCES = ("paper", "mean")
 """``stablepose_loss(balance=...)``: the paper's sums (as equivalent weights) or equal means."""
+
+PATCH_DISTANCES = ("abs", "rms")
+"""How Eqs. (2)-(3) average a patch's point-to-patch distances (``distance=...``): ``"abs"``,
+the paper's sum of absolute distances (here their mean); ``"rms"``, the kit's option, their
+root mean square. Both are zero exactly where the other is, in metres. They differ in what
+they teach a plane's tilt: while the predicted plane lies off the true one by more than the
+tilt moves the patch's points (offset > tilt x patch radius), every point is on one side, the
+absolute distances' signs are all equal, and their gradient with respect to the tilt is the
+mean lever arm about the centre, about zero; the root mean square's is
+``tilt * mean(lever^2) / rms``, which only weakens as the offset grows."""
 
 PATCH_PLANE, PATCH_CYLINDER = 0, 1
 """Patch kinds (``PoseTargets.patch_kind``)."""
@@ -120,7 +130,8 @@ def point_to_point(R_pred, t_pred, R_gt, t_gt, model_points) -> torch.Tensor:
     return safe_norm(diff).mean(dim=-1)
 
 
-def point_to_plane(R_pred, t_pred, R_gt, t_gt, points, plane_point, plane_normal):
+def point_to_plane(R_pred, t_pred, R_gt, t_gt, points, plane_point, plane_normal,
+                   distance: str = "abs"):
     """Eq. (2): mean distance of a planar patch's points, mapped back to the model frame by
     the predicted pose, to the patch's plane mapped back by the true pose.
 
@@ -134,6 +145,7 @@ def point_to_plane(R_pred, t_pred, R_gt, t_gt, points, plane_point, plane_normal
         points: (..., n, 3) observed points of the patch, camera frame, metres.
         plane_point: (..., 3) a point of the patch's plane (its centre), camera frame.
         plane_normal: (..., 3) unit normal of the plane, camera frame.
+        distance: how the points' distances are averaged (:data:`PATCH_DISTANCES`).
 
     Returns:
         (...) metres.
@@ -141,10 +153,11 @@ def point_to_plane(R_pred, t_pred, R_gt, t_gt, points, plane_point, plane_normal
     x_model = _inverse_transform(R_pred, t_pred, points)                   # (..., n, 3)
     c_model = _inverse_transform(R_gt, t_gt, plane_point[..., None, :])    # (..., 1, 3)
     n_model = (plane_normal[..., None, :] @ R_gt)                          # (..., 1, 3)
-    return ((x_model - c_model) * n_model).sum(-1).abs().mean(dim=-1)
+    return _average_distance(((x_model - c_model) * n_model).sum(-1), distance)
 
 
-def point_to_axis(R_pred, t_pred, R_gt, t_gt, points, axis_point, axis_dir, radius):
+def point_to_axis(R_pred, t_pred, R_gt, t_gt, points, axis_point, axis_dir, radius,
+                  distance: str = "abs"):
     """Eq. (3): mean ``|d(T_pred^-1 x_j, axis_gt) - r|`` for a cylindrical patch.
 
     The axis is mapped to the model frame by the true pose; the loss is zero when the
@@ -158,6 +171,7 @@ def point_to_axis(R_pred, t_pred, R_gt, t_gt, points, axis_point, axis_dir, radi
         axis_point: (..., 3) a point on the cylinder's axis, camera frame.
         axis_dir: (..., 3) unit direction of the axis, camera frame.
         radius: (...) cylinder radius, metres.
+        distance: how the points' distances are averaged (:data:`PATCH_DISTANCES`).
 
     Returns:
         (...) metres.
@@ -167,7 +181,17 @@ def point_to_axis(R_pred, t_pred, R_gt, t_gt, points, axis_point, axis_dir, radi
     d_model = axis_dir[..., None, :] @ R_gt                                # (..., 1, 3)
     w = x_model - a_model
     radial = w - (w * d_model).sum(-1, keepdim=True) * d_model
-    return (safe_norm(radial) - radius[..., None]).abs().mean(dim=-1)
+    return _average_distance(safe_norm(radial) - radius[..., None], distance)
+
+
+def _average_distance(signed: torch.Tensor, distance: str) -> torch.Tensor:
+    """(...) the mean absolute value (``"abs"``) or the root mean square (``"rms"``) of
+    the signed point-to-patch distances ``signed (..., n)``, metres."""
+    if distance == "abs":
+        return signed.abs().mean(dim=-1)
+    if distance == "rms":
+        return _safe_sqrt((signed * signed).mean(dim=-1))
+    raise ValueError(f"distance: expected one of {PATCH_DISTANCES}, found {distance!r}")
 
 
 def axis_rotation_loss(axis_point, axis_dir, axis_point_gt, axis_dir_gt, points,
@@ -347,10 +371,11 @@ class PoseTargets:
                               else getattr(self, f.name).to(device) for f in fields(self)})
 
 
-def _patch_cost(R, t, R_gt, t_gt, points, point, direction, radius, cylinder):
+def _patch_cost(R, t, R_gt, t_gt, points, point, direction, radius, cylinder, distance):
     """Eq. (3) where ``cylinder`` is True, else Eq. (2); arguments as those functions'."""
-    return torch.where(cylinder, point_to_axis(R, t, R_gt, t_gt, points, point, direction, radius),
-                       point_to_plane(R, t, R_gt, t_gt, points, point, direction))
+    return torch.where(cylinder,
+                       point_to_axis(R, t, R_gt, t_gt, points, point, direction, radius, distance),
+                       point_to_plane(R, t, R_gt, t_gt, points, point, direction, distance))
 
 
 def _zero_from(*tensors: torch.Tensor) -> torch.Tensor:
@@ -404,7 +429,7 @@ def stablepose_loss(output: NetworkOutput, batch: PatchBatch, targets: PoseTarge
                     symmetric: str = "all", patch_only: bool = False,
                     fallbacks_on_all: bool = False, n_angles: int = 16,
                     axis_center_weight: float = 0.0, balance: str = "paper",
-                    every_slot: bool = False,
+                    patch_distance: str = "abs", every_slot: bool = False,
                     ) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
     """The paper's training loss over a batch, mean over objects.
 
@@ -441,6 +466,8 @@ def stablepose_loss(output: NetworkOutput, batch: PatchBatch, targets: PoseTarge
             point, so the translation along the axis is not supervised at all: a gap of the
             paper's loss. 0 (the default) is the paper as written; > 0 is the kit's fix.
         balance: ``"paper"`` or ``"mean"`` (see the module docstring).
+        patch_distance: ``"abs"`` (the paper's) or ``"rms"``, for Eqs. (2)-(3)
+            (:data:`PATCH_DISTANCES`).
         every_slot: also compute the terms the total leaves out (padded patches and groups,
             groups of objects routed to a fallback, fallbacks not trained on an object), then
             mask them: the same loss and gradients, slower (the earlier path, kept for
@@ -455,6 +482,9 @@ def stablepose_loss(output: NetworkOutput, batch: PatchBatch, targets: PoseTarge
         raise ValueError(f"symmetric: expected 'all' or 'best', found {symmetric!r}")
     if balance not in BALANCES:
         raise ValueError(f"balance: expected one of {BALANCES}, found {balance!r}")
+    if patch_distance not in PATCH_DISTANCES:
+        raise ValueError(f"patch_distance: expected one of {PATCH_DISTANCES}, found "
+                         f"{patch_distance!r}")
     targets.check(batch)
     n_poses = batch.n_poses                                                # (B,)
     continuous = batch.sym_class == SYM_CONTINUOUS                         # (B,)
@@ -489,7 +519,8 @@ def stablepose_loss(output: NetworkOutput, batch: PatchBatch, targets: PoseTarge
                           point=targets.patch_point[r, s, None, None],
                           direction=targets.patch_dir[r, s, None, None],
                           radius=targets.patch_radius[r, s, None, None],
-                          cylinder=(targets.patch_kind[r, s] == PATCH_CYLINDER)[:, None, None])
+                          cylinder=(targets.patch_kind[r, s] == PATCH_CYLINDER)[:, None, None],
+                          distance=patch_distance)
         flat = flat.index_put((i,), _symmetric_loss(
             cost_fn, output.patch_quat[r, s, :n], output.patch_t[r, s, :n], R_k, t_k,
             n_poses[r], symmetric))

@@ -7,6 +7,9 @@ Two measurements behind ``book/training_cpu.md``:
   averaging and fallbacks, on the cached patches and groups). On the crops it was trained
   on against held-out ones, it separates under-fitting (both bad) from over-fitting (the
   training crops good, the others bad).
+* :func:`patch_head_errors`: the patch head's poses on the same crops, per DoF in each
+  patch's frame, with the share of patches it turned over (front for back: a half turn that
+  Eqs. (2)-(3) cannot see) and the same measure of a head that guesses, for scale.
 * :func:`nearest_view_errors`: what the training views alone say about a held-out view's
   rotation: the rotation of the training crop whose object cloud is nearest (Chamfer
   distance, clouds centred), against the truth. A part whose nearest views are often turned
@@ -32,8 +35,8 @@ import torch
 from stablepose.checks import integer
 from stablepose.model.network import SYM_CONTINUOUS, SYM_DISCRETE, SYM_NONE
 
-__all__ = ["RecordErrors", "record_errors", "run_keys", "ProbeConfig", "ProbeResult",
-           "probe_object_head", "nearest_view_errors"]
+__all__ = ["RecordErrors", "record_errors", "PatchHeadErrors", "patch_head_errors", "run_keys",
+           "ProbeConfig", "ProbeResult", "probe_object_head", "nearest_view_errors"]
 
 SYMMETRY_NAMES = {SYM_NONE: "none", SYM_DISCRETE: "discrete", SYM_CONTINUOUS: "continuous"}
 
@@ -114,6 +117,118 @@ def record_errors(checkpoint, data_dir, split: str, keys=None, batch_size: int =
         raise ValueError(f"keys: no crop to score in {data_dir} split {split!r}")
     columns = list(zip(*rows, strict=True))
     return RecordErrors(*(np.array(c) for c in columns))
+
+
+@dataclass
+class PatchHeadErrors:
+    """Per-patch errors of the patch head on prepared crops of asymmetric parts.
+
+    Errors are :func:`stablepose.experiments.patch_dof_errors` (patch frame, z along the
+    plane normal or cylinder axis, about the patch centre), absolute, mm and degrees.
+
+    Attributes (one entry per patch):
+        kind: (n,) str, ``"plane"`` or ``"cylinder"``.
+        errors: (n, 6) the patch head's pose: ``tx, ty, tz`` mm, ``rx, ry, rz`` degrees.
+        turned_over: (n,) bool, the pose maps the patch's normal (axis) to the far side of
+            the truth's (their angle above 90 degrees): the half turn about a line in the
+            plane (across the axis) that Eqs. (2)-(3) are blind to, as to the free DoFs.
+        guess_errors, guess_turned_over: the same for a head that guesses: each patch pose
+            replaced by the truth turned about the patch centre by a uniformly random
+            rotation (seeded), the chance level of each figure under this same measure.
+    """
+
+    kind: np.ndarray
+    errors: np.ndarray
+    turned_over: np.ndarray
+    guess_errors: np.ndarray
+    guess_turned_over: np.ndarray
+
+    def summary(self) -> dict:
+        """Per kind: the turned-over share, mean errors per DoF, and the constrained / free
+        ratios (translation, rotation) over every patch and over the patches not turned over,
+        for the head and for the guess."""
+        from stablepose.experiments import DOF_NAMES, PATCH_CONSTRAINED
+
+        out = {}
+        for kind, constrained in PATCH_CONSTRAINED.items():
+            chosen = self.kind == kind
+            if not chosen.any():
+                continue
+            held = np.array([name in constrained for name in DOF_NAMES])
+            entry = {"n": int(chosen.sum())}
+            for who, errors, turned in (("head", self.errors, self.turned_over),
+                                        ("guess", self.guess_errors, self.guess_turned_over)):
+                entry[f"{who}_turned_over"] = float(turned[chosen].mean())
+                for subset, keep in (("all", chosen), ("not_turned", chosen & ~turned)):
+                    mean = errors[keep].mean(axis=0) if keep.any() else np.full(6, np.nan)
+                    ratios = [_ratio(mean[part & held].mean(), mean[part & ~held].mean())
+                              for part in (np.arange(6) < 3, np.arange(6) >= 3)]
+                    entry[f"{who}_{subset}"] = {
+                        "n": int(keep.sum()),
+                        "mean": dict(zip(DOF_NAMES, mean.round(1).tolist(), strict=True)),
+                        "ratio_translation": ratios[0], "ratio_rotation": ratios[1]}
+            out[kind] = entry
+        return out
+
+
+def _ratio(constrained: float, free: float) -> float:
+    """``constrained / free``; NaN where the free errors are below 1e-6 (mm or degrees:
+    none, as the guess's translations, which are 0 but for rounding)."""
+    return float(constrained / free) if free > 1e-6 else float("nan")
+
+
+def patch_head_errors(checkpoint, data_dir, split: str, keys=None, obj_ids=None,
+                      batch_size: int = 32, seed: int = 0) -> PatchHeadErrors:
+    """The patch head's errors on the prepared crops of ``split`` (as :func:`record_errors`:
+    the run's own settings, epoch-0 draws), every patch of every asymmetric crop.
+
+    Args:
+        checkpoint: a run folder or checkpoint of ``stablepose train``.
+        data_dir: BOP dataset root.
+        split: e.g. ``"train_synt"`` or ``"test"``.
+        keys: the ``(scene, im, gt)`` crops to score; None for all.
+        obj_ids: score the crops of these objects only; None for every asymmetric one.
+        batch_size: crops per network pass.
+        seed: seed of the guessing head's random rotations (which turn only: the guess's
+            patch centres are right, so its translation ratios are NaN).
+    """
+    from scipy.spatial.transform import Rotation
+
+    from stablepose.experiments import patch_dof_errors
+    from stablepose.geometry import make_transform
+    from stablepose.inference import StablePoseEstimator
+    from stablepose.prepare import PreparedDataset, PrepareSettings, prepare_dataset
+
+    integer(batch_size, "batch_size", 1)
+    estimator = StablePoseEstimator(checkpoint)
+    config = estimator.config
+    root = prepare_dataset(data_dir, split, PrepareSettings(**config.prepare_settings_kwargs()))
+    ds = PreparedDataset(root, config.profile, config.seed, keys)
+    rng = np.random.default_rng(seed)
+
+    def measure(T_patch, T_gt, center, direction):
+        turned = float(direction @ T_patch[:3, :3] @ T_gt[:3, :3].T @ direction) < 0
+        errors = patch_dof_errors(T_patch, T_gt, center, direction)
+        return np.abs(np.r_[errors[:3] * 1e3, np.degrees(errors[3:])]), turned
+
+    rows = []
+    for start in range(0, len(ds), batch_size):
+        samples = [ds[i] for i in range(start, min(start + batch_size, len(ds)))]
+        for s, est in zip(samples, estimator.estimate_prepared(samples), strict=True):
+            if s.sym_class != SYM_NONE or (obj_ids is not None and s.obj_id not in obj_ids):
+                continue
+            for T, kind, c, d in zip(est.patch_poses, est.patch_kinds, est.patch_centers,
+                                     est.patch_dirs, strict=True):
+                turn = Rotation.random(random_state=rng).as_matrix()
+                about_center = make_transform(turn, c - turn @ c)     # camera frame, about c
+                rows.append((kind, *measure(T, s.T_m2c, c, d),
+                             *measure(about_center @ s.T_m2c, s.T_m2c, c, d)))
+    if not rows:
+        raise ValueError(f"keys: no patch of an asymmetric crop to score in {data_dir} split "
+                         f"{split!r}")
+    kind, errors, turned, guess, guess_turned = zip(*rows, strict=True)
+    return PatchHeadErrors(np.array(kind), np.array(errors), np.array(turned), np.array(guess),
+                           np.array(guess_turned))
 
 
 def run_keys(checkpoint, data_dir) -> tuple[list, list]:

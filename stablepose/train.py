@@ -51,7 +51,13 @@ from torch import distributed as dist
 from stablepose.checks import integer, refuse_foreign_folder
 from stablepose.data.bop import atomic_write_bytes
 from stablepose.data.generate import TRAIN_SPLIT
-from stablepose.losses import BALANCES, PoseTargets, dense_point_loss, stablepose_loss
+from stablepose.losses import (
+    BALANCES,
+    PATCH_DISTANCES,
+    PoseTargets,
+    dense_point_loss,
+    stablepose_loss,
+)
 from stablepose.model.network import ROTATIONS, PatchBatch, StablePoseNet
 from stablepose.model.profiles import PROFILES, get_profile
 from stablepose.prepare import PreparedDataset, PrepareSettings, collate, prepare_dataset
@@ -70,9 +76,10 @@ TRAINED_BEFORE_LOSS_OPTIONS = dict(loss_balance="mean", fallbacks_on_all=True,
 """How runs were trained before their configuration recorded these options (the kit's
 balance then); :func:`load_run` reads a configuration without them so."""
 TRAINED_BEFORE_ROTATION_OPTIONS = dict(rotation="quat", coord_scale=1.0, augment_rotation=False,
-                                       obj_ids=None)
+                                       obj_ids=None, patch_distance="abs")
 """How runs were trained before their configuration recorded these options (the paper's
-quaternions, metres, no augmentation): read so by :func:`load_run` and when resuming."""
+quaternions, metres, no augmentation, absolute point-to-patch distances): read so by
+:func:`load_run` and when resuming."""
 METRIC_COLUMNS = ("epoch", "lr", "warmup", "train_loss",
                   *(f"train_{p}" for p in LOSS_PARTS), "val_loss",
                   *(f"val_{p}" for p in LOSS_PARTS), "seconds")
@@ -131,6 +138,10 @@ class TrainConfig:
             rotate_about_view_ray`); validation items are not turned.
         obj_ids: train (and validate) on the crops of these objects only; None: every
             object (an experiment's option: one part, or the asymmetric ones).
+        patch_distance: how Eqs. (2)-(3) average a patch's point distances, ``"abs"`` (the
+            paper's absolute distances) or ``"rms"`` (the kit's option: their root mean
+            square, which keeps teaching a plane's tilt while its offset is wrong; see
+            :data:`stablepose.losses.PATCH_DISTANCES`).
     """
 
     profile: str = "paper"
@@ -162,6 +173,7 @@ class TrainConfig:
     coord_scale: float = 1.0
     augment_rotation: bool = False
     obj_ids: tuple[int, ...] | None = None
+    patch_distance: str = "abs"
 
     def __post_init__(self):
         if self.profile not in PROFILES:
@@ -173,6 +185,9 @@ class TrainConfig:
             raise ValueError(f"rotation: expected one of {ROTATIONS}, found {self.rotation!r}")
         if self.symmetric not in ("all", "best"):
             raise ValueError(f"symmetric: expected 'all' or 'best', found {self.symmetric!r}")
+        if self.patch_distance not in PATCH_DISTANCES:
+            raise ValueError(f"patch_distance: expected one of {PATCH_DISTANCES}, found "
+                             f"{self.patch_distance!r}")
         if self.loss_balance not in BALANCES:
             raise ValueError(f"loss_balance: expected one of {BALANCES}, found "
                              f"{self.loss_balance!r}")
@@ -354,7 +369,7 @@ class _Objective(torch.nn.Module):
             output, batch, targets, symmetric=c.symmetric, patch_only=warmup,
             fallbacks_on_all=c.fallbacks_on_all or c.method == "pointnet2_sym",
             axis_center_weight=c.axis_center_weight, balance=c.loss_balance,
-            every_slot=self.every_slot)
+            patch_distance=c.patch_distance, every_slot=self.every_slot)
         used = ("patch",) if warmup else self.used
         return sum(parts[p] for p in used), parts
 

@@ -91,6 +91,36 @@ def test_point_to_plane_invariances(plane_case):
     assert float(point_to_plane(Rp, tp, R, t, x, c, n)) > 1e-3
 
 
+def test_rms_patch_distance_keeps_the_tilt_gradient_that_abs_loses(plane_case):
+    """Same zeros as the paper's absolute distances; but while the plane lies off by more than
+    the tilt moves the points, only the root mean square still says which way to tilt."""
+    R, t, x, c, n = plane_case
+    for distance in ("abs", "rms"):
+        assert float(point_to_plane(R, t, R, t, x, c, n, distance)) < 1e-12
+    offset, tilt = 0.01, 0.2                        # 10 mm off; the points move <= 8.5 mm
+    Rp, tp = _compose(R, t, torch.eye(3, **T64), _t([0.0, 0.0, offset]))
+    signed = offset + torch.zeros(100, **T64)
+    assert math.isclose(float(point_to_plane(Rp, tp, R, t, x, c, n, "rms")),
+                        float(signed.pow(2).mean().sqrt()), rel_tol=1e-9)
+    # The predicted pose maps the patch back tilted about the model x axis through the patch
+    # centre and lifted by `offset` along the normal; differentiated at `tilt`.
+    centre_m = (c - t) @ R
+    gradients = {}
+    for distance in ("abs", "rms"):
+        angle = torch.tensor(tilt, **T64, requires_grad=True)
+        Rx = torch.stack([torch.stack([torch.ones((), **T64), torch.zeros((), **T64),
+                                       torch.zeros((), **T64)]),
+                          torch.stack([torch.zeros((), **T64), angle.cos(), -angle.sin()]),
+                          torch.stack([torch.zeros((), **T64), angle.sin(), angle.cos()])])
+        back = Rx.T @ (centre_m + _t([0.0, 0.0, offset]))   # T_pred = T_gt S, S^-1 as above
+        loss = point_to_plane(*_compose(R, t, Rx.T, centre_m - back), R, t, x, c, n, distance)
+        gradients[distance] = abs(float(torch.autograd.grad(loss, angle)[0]))
+    assert gradients["abs"] < 1e-3 * gradients["rms"]
+    assert gradients["rms"] > 1e-3                  # m/rad: of the order tilt * lever^2 / rms
+    with pytest.raises(ValueError, match="distance"):
+        point_to_plane(R, t, R, t, x, c, n, "squared")
+
+
 def test_point_to_axis_invariances():
     rng = np.random.default_rng(2)
     radius, centre_m = 0.03, np.array([0.01, -0.02, 0.0])

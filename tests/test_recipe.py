@@ -6,10 +6,17 @@ import numpy as np
 import pytest
 
 from stablepose.data.generate import TRAIN_SPLIT
+from stablepose.experiments import patch_dof_errors
 from stablepose.geometry import rotation_angle
 from stablepose.inference import StablePoseEstimator
 from stablepose.prepare import PreparedDataset, PrepareSettings, prepare_dataset
-from stablepose.recipe import ProbeConfig, nearest_view_errors, probe_object_head, record_errors
+from stablepose.recipe import (
+    ProbeConfig,
+    nearest_view_errors,
+    patch_head_errors,
+    probe_object_head,
+    record_errors,
+)
 
 pytestmark = pytest.mark.usefixtures("torch_one_thread")
 
@@ -52,6 +59,37 @@ def test_record_errors_score_each_crop_against_its_truth(tiny_run, tiny_dataset)
     assert summary["median_rotation_deg"] == pytest.approx(np.median(errors.rotation_deg))
     with pytest.raises(ValueError, match="no crop"):
         record_errors(tiny_run, tiny_dataset, TRAIN_SPLIT, keys=[])
+
+
+def test_patch_head_errors_measure_each_patch_and_say_which_are_turned_over(tiny_run,
+                                                                            tiny_dataset):
+    estimator, ds = _dataset(tiny_run, tiny_dataset)
+    keys = ds.keys[:10]
+    result = patch_head_errors(tiny_run, tiny_dataset, TRAIN_SPLIT, keys=keys, batch_size=4)
+    samples = [ds[i] for i in range(10)]
+    expected, turned = [], []
+    for s, est in zip(samples, estimator.estimate_prepared(samples), strict=True):
+        if s.sym_class != 0:
+            continue
+        for T, c, d in zip(est.patch_poses, est.patch_centers, est.patch_dirs, strict=True):
+            e = patch_dof_errors(T, s.T_m2c, c, d)
+            expected.append(np.abs(np.r_[e[:3] * 1e3, np.degrees(e[3:])]))
+            normal_by_head, normal_by_truth = T[:3, :3].T @ d, s.T_m2c[:3, :3].T @ d
+            turned.append(float(normal_by_head @ normal_by_truth) < 0)
+    assert len(expected) > 0 and result.errors.shape == (len(expected), 6)
+    np.testing.assert_allclose(result.errors, expected, atol=1e-6)
+    np.testing.assert_array_equal(result.turned_over, turned)
+    # The guess turns each patch about its own centre: right centre, a random turn.
+    assert np.abs(result.guess_errors[:, :3]).max() < 1e-6
+    assert result.guess_errors[:, 3:].max() > 10
+    summary = result.summary()
+    assert set(summary) <= {"plane", "cylinder"} and sum(e["n"] for e in summary.values()) \
+        == len(expected)
+    for entry in summary.values():
+        assert np.isnan(entry["guess_all"]["ratio_translation"])
+        assert entry["head_all"]["n"] == entry["n"] >= entry["head_not_turned"]["n"]
+    with pytest.raises(ValueError, match="no patch"):
+        patch_head_errors(tiny_run, tiny_dataset, TRAIN_SPLIT, keys=keys, obj_ids=(999,))
 
 
 def test_probe_is_seeded_and_refuses_symmetric_objects(tiny_dataset):

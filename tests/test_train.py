@@ -293,23 +293,28 @@ def test_checkpoint_whose_config_is_not_a_dict_is_refused(baseline, tmp_path):
         load_model(tmp_path / "string_config.pt")
 
 
-def test_rotation_options_train_load_and_resume_older_runs(baseline, data_dir, tmp_path):
-    """The kit's rotation options change the losses, are rebuilt by load_run, and a run saved
-    before they existed (its config.json without them) still resumes and loads."""
+def test_recipe_options_train_load_and_resume_older_runs(baseline, data_dir, tmp_path):
+    """The kit's rotation and patch-distance options change the losses, are rebuilt by
+    load_run, and a run saved before they existed (its config.json without them) still
+    resumes and loads."""
     full = _rows(baseline[0])[1]
     for name, overrides in [("sixd", dict(rotation="6d")), ("scaled", dict(coord_scale=10.0)),
-                            ("turned", dict(augment_rotation=True))]:
+                            ("turned", dict(augment_rotation=True)),
+                            ("rms", dict(patch_distance="rms"))]:
         run = tmp_path / name
         train(data_dir, run, default_config("tiny", epochs=2, **overrides), progress=False)
         rows = _rows(run)
         assert rows[1]["train_loss"] != pytest.approx(full["train_loss"], rel=1e-4), name
         net, config = train_module.load_run(run)
         assert (config.rotation, config.coord_scale) == (net.rotation, net.encoder.coord_scale)
+        assert config.patch_distance == overrides.get("patch_distance", "abs")
     assert load_model(tmp_path / "sixd").group_pose.rotation == "6d"
     with pytest.raises(ValueError, match="rotation"):
         default_config("tiny", rotation="euler")
     with pytest.raises(ValueError, match="coord_scale"):
         default_config("tiny", coord_scale=0.0)
+    with pytest.raises(ValueError, match="patch_distance"):
+        default_config("tiny", patch_distance="squared")
     # An older run: the options absent from its saved configuration.
     run = tmp_path / "older"
     train(data_dir, run, default_config("tiny", epochs=1), progress=False)
@@ -317,7 +322,8 @@ def test_rotation_options_train_load_and_resume_older_runs(baseline, data_dir, t
     for key in train_module.TRAINED_BEFORE_ROTATION_OPTIONS:
         del ckpt["config"][key]
     torch.save(ckpt, run / "last.pt")
-    assert train_module.load_run(run / "last.pt")[1].rotation == "quat"
+    older = train_module.load_run(run / "last.pt")[1]
+    assert (older.rotation, older.patch_distance) == ("quat", "abs")
     train(data_dir, run, default_config("tiny", epochs=2), resume=True, progress=False)
     assert len(_rows(run)) == 2
 
