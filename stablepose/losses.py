@@ -371,11 +371,19 @@ class PoseTargets:
                               else getattr(self, f.name).to(device) for f in fields(self)})
 
 
-def _patch_cost(R, t, R_gt, t_gt, points, point, direction, radius, cylinder, distance):
-    """Eq. (3) where ``cylinder`` is True, else Eq. (2); arguments as those functions'."""
-    return torch.where(cylinder,
+def _patch_cost(R, t, R_gt, t_gt, points, point, direction, radius, cylinder, distance,
+                side_weight):
+    """Eq. (3) where ``cylinder`` is True, else Eq. (2); arguments as those functions'. With
+    ``side_weight`` (metres, broadcast against the cost; None: none), plus that times
+    ``|R^T d - R_gt^T d|``: the patch's normal (axis) ``d`` mapped back by the prediction
+    against the truth (see ``stablepose_loss``)."""
+    cost = torch.where(cylinder,
                        point_to_axis(R, t, R_gt, t_gt, points, point, direction, radius, distance),
                        point_to_plane(R, t, R_gt, t_gt, points, point, direction, distance))
+    if side_weight is not None:
+        d = direction[..., None, :]
+        cost = cost + side_weight * safe_norm((d @ R - d @ R_gt)[..., 0, :])
+    return cost
 
 
 def _zero_from(*tensors: torch.Tensor) -> torch.Tensor:
@@ -429,7 +437,8 @@ def stablepose_loss(output: NetworkOutput, batch: PatchBatch, targets: PoseTarge
                     symmetric: str = "all", patch_only: bool = False,
                     fallbacks_on_all: bool = False, n_angles: int = 16,
                     axis_center_weight: float = 0.0, balance: str = "paper",
-                    patch_distance: str = "abs", every_slot: bool = False,
+                    patch_distance: str = "abs", patch_side_weight: float = 0.0,
+                    every_slot: bool = False,
                     ) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
     """The paper's training loss over a batch, mean over objects.
 
@@ -468,6 +477,14 @@ def stablepose_loss(output: NetworkOutput, batch: PatchBatch, targets: PoseTarge
         balance: ``"paper"`` or ``"mean"`` (see the module docstring).
         patch_distance: ``"abs"`` (the paper's) or ``"rms"``, for Eqs. (2)-(3)
             (:data:`PATCH_DISTANCES`).
+        patch_side_weight: metres; 0 is the paper's. Above 0 (the kit's option), each patch
+            term adds this times the distance between the unit normal (cylinder axis) mapped
+            back to the model frame by the patch pose and by the truth: Eqs. (2)-(3) are zero
+            also for a patch turned over (a half turn about a line in the plane, across the
+            axis), this term is not; it leaves the DoFs they leave free (slides in the plane
+            and turns about the normal; slides along and turns about the axis) as free. Not
+            for an object whose continuous symmetry reverses its axis (``axis_flip``): a pose
+            turned end over end is then as right as the one truth the term would compare with.
         every_slot: also compute the terms the total leaves out (padded patches and groups,
             groups of objects routed to a fallback, fallbacks not trained on an object), then
             mask them: the same loss and gradients, slower (the earlier path, kept for
@@ -482,6 +499,9 @@ def stablepose_loss(output: NetworkOutput, batch: PatchBatch, targets: PoseTarge
         raise ValueError(f"symmetric: expected 'all' or 'best', found {symmetric!r}")
     if balance not in BALANCES:
         raise ValueError(f"balance: expected one of {BALANCES}, found {balance!r}")
+    if not (math.isfinite(patch_side_weight) and patch_side_weight >= 0):
+        raise ValueError(f"patch_side_weight: expected a finite number >= 0, found "
+                         f"{patch_side_weight}")
     if patch_distance not in PATCH_DISTANCES:
         raise ValueError(f"patch_distance: expected one of {PATCH_DISTANCES}, found "
                          f"{patch_distance!r}")
@@ -509,6 +529,9 @@ def stablepose_loss(output: NetworkOutput, batch: PatchBatch, targets: PoseTarge
         return torch.ones_like(used) if every_slot else used
 
     # Patch losses, Eqs. (2)-(3), summed over the real patches.
+    flip = (targets.axis_flip if targets.axis_flip is not None
+            else torch.zeros_like(continuous))
+    reversible = continuous & flip
     index = slots(batch.patch_mask).nonzero(as_tuple=True)
     owner, slot = index
     flat = output.patch_t.new_zeros(len(owner))
@@ -520,7 +543,9 @@ def stablepose_loss(output: NetworkOutput, batch: PatchBatch, targets: PoseTarge
                           direction=targets.patch_dir[r, s, None, None],
                           radius=targets.patch_radius[r, s, None, None],
                           cylinder=(targets.patch_kind[r, s] == PATCH_CYLINDER)[:, None, None],
-                          distance=patch_distance)
+                          distance=patch_distance,
+                          side_weight=None if patch_side_weight == 0 else
+                          patch_side_weight * (~reversible[r]).to(targets.R.dtype)[:, None, None])
         flat = flat.index_put((i,), _symmetric_loss(
             cost_fn, output.patch_quat[r, s, :n], output.patch_t[r, s, :n], R_k, t_k,
             n_poses[r], symmetric))
@@ -539,8 +564,6 @@ def stablepose_loss(output: NetworkOutput, batch: PatchBatch, targets: PoseTarge
     posed = transform(targets.R, targets.t, model_pts)                     # (B, N_m, 3)
     axis_c = transform(targets.R, targets.t, targets.axis_point[:, None])[:, 0]     # (B, 3)
     axis_a = (targets.R @ targets.axis_dir[..., None])[..., 0]
-    flip = (targets.axis_flip if targets.axis_flip is not None
-            else torch.zeros_like(continuous))
 
     def object_level(quat, t, axis_point, axis_dir, used):
         """Group-level loss of heads with predictions ``(B, *lead, ...)`` where ``used

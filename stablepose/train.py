@@ -76,7 +76,8 @@ TRAINED_BEFORE_LOSS_OPTIONS = dict(loss_balance="mean", fallbacks_on_all=True,
 """How runs were trained before their configuration recorded these options (the kit's
 balance then); :func:`load_run` reads a configuration without them so."""
 TRAINED_BEFORE_ROTATION_OPTIONS = dict(rotation="quat", coord_scale=1.0, augment_rotation=False,
-                                       obj_ids=None, patch_distance="abs")
+                                       obj_ids=None, patch_distance="abs",
+                                       patch_side_weight=0.0)
 """How runs were trained before their configuration recorded these options (the paper's
 quaternions, metres, no augmentation, absolute point-to-patch distances): read so by
 :func:`load_run` and when resuming."""
@@ -142,6 +143,11 @@ class TrainConfig:
             paper's absolute distances) or ``"rms"`` (the kit's option: their root mean
             square, which keeps teaching a plane's tilt while its offset is wrong; see
             :data:`stablepose.losses.PATCH_DISTANCES`).
+        patch_side_weight: metres; 0, the paper's Eqs. (2)-(3). Above 0 (the kit's option),
+            each patch term also counts this times the mismatch of the patch's normal (axis)
+            mapped back by the patch pose and by the truth, so that a patch turned over (a half
+            turn those equations cannot see) costs something; see
+            :func:`stablepose.losses.stablepose_loss`.
     """
 
     profile: str = "paper"
@@ -174,6 +180,7 @@ class TrainConfig:
     augment_rotation: bool = False
     obj_ids: tuple[int, ...] | None = None
     patch_distance: str = "abs"
+    patch_side_weight: float = 0.0
 
     def __post_init__(self):
         if self.profile not in PROFILES:
@@ -185,6 +192,9 @@ class TrainConfig:
             raise ValueError(f"rotation: expected one of {ROTATIONS}, found {self.rotation!r}")
         if self.symmetric not in ("all", "best"):
             raise ValueError(f"symmetric: expected 'all' or 'best', found {self.symmetric!r}")
+        if not (math.isfinite(self.patch_side_weight) and self.patch_side_weight >= 0):
+            raise ValueError(f"patch_side_weight: expected a finite number >= 0, found "
+                             f"{self.patch_side_weight}")
         if self.patch_distance not in PATCH_DISTANCES:
             raise ValueError(f"patch_distance: expected one of {PATCH_DISTANCES}, found "
                              f"{self.patch_distance!r}")
@@ -369,7 +379,8 @@ class _Objective(torch.nn.Module):
             output, batch, targets, symmetric=c.symmetric, patch_only=warmup,
             fallbacks_on_all=c.fallbacks_on_all or c.method == "pointnet2_sym",
             axis_center_weight=c.axis_center_weight, balance=c.loss_balance,
-            patch_distance=c.patch_distance, every_slot=self.every_slot)
+            patch_distance=c.patch_distance, patch_side_weight=c.patch_side_weight,
+            every_slot=self.every_slot)
         used = ("patch",) if warmup else self.used
         return sum(parts[p] for p in used), parts
 

@@ -10,6 +10,7 @@ import torch
 
 from stablepose.geometry import random_rotation, rotation_about_axis
 from stablepose.losses import (
+    _patch_cost,
     assign_hypotheses,
     assigned_sum,
     axis_rotation_by_matrices,
@@ -119,6 +120,24 @@ def test_rms_patch_distance_keeps_the_tilt_gradient_that_abs_loses(plane_case):
     assert gradients["rms"] > 1e-3                  # m/rad: of the order tilt * lever^2 / rms
     with pytest.raises(ValueError, match="distance"):
         point_to_plane(R, t, R, t, x, c, n, "squared")
+
+
+def test_patch_side_weight_charges_a_patch_turned_over_and_nothing_eq2_leaves_free(plane_case):
+    R, t, x, c, n = plane_case
+    half_turn = _t(rotation_about_axis([1, 0, 0], math.pi))        # maps z = 0.02 to -0.02
+    poses = {"truth": (R, t),
+             "slide": _compose(R, t, torch.eye(3, **T64), _t([0.05, -0.02, 0.0])),
+             "spin": _compose(R, t, _t(rotation_about_axis([0, 0, 1], 0.7)), _t([0.01, 0, 0])),
+             "turned over": _compose(R, t, half_turn, _t([0.0, 0.0, 0.04]))}
+
+    def cost(pose, weight):
+        return float(_patch_cost(*pose, R, t, x, c, n, torch.zeros((), **T64),
+                                 torch.tensor(False), "abs", weight))
+
+    for name, pose in poses.items():
+        assert cost(pose, 0.0) < 1e-12, name                       # Eq. (2) sees none of them
+        assert cost(pose, 0.01) < 1e-12 or name == "turned over", name
+    assert cost(poses["turned over"], 0.01) == pytest.approx(0.02)  # 0.01 m x |n - (-n)|
 
 
 def test_point_to_axis_invariances():

@@ -478,6 +478,29 @@ def test_axis_loss_ignores_the_axis_sign_only_for_flip_symmetric_objects(data):
         replace(targets, axis_flip=torch.ones(B + 1, dtype=bool)).check(batch)
 
 
+def test_patch_side_weight_spares_objects_whose_symmetry_turns_them_end_over_end():
+    """Patch poses turned end over end (a half turn across the symmetry axis) cost the side
+    term only where that turn is not one of the object's symmetries (axis_flip False)."""
+    two, targets = make_batch(objects=[OBJECTS[2], OBJECTS[2]])
+    out = _truth_output(two, targets)
+    turned = []
+    for b in range(2):
+        axis = targets.axis_dir[b].double().numpy()
+        across = np.cross(axis, [1.0, 0.0, 0.0] if abs(axis[0]) < 0.9 else [0.0, 1.0, 0.0])
+        F = rotation_about_axis(across / np.linalg.norm(across), np.pi)
+        turned.append(matrix_to_quat(targets.R[b].double().numpy() @ F))
+    quat = torch.tensor(np.array(turned), dtype=torch.float32)[:, None, None]
+    out = replace(out, patch_quat=quat.expand_as(out.patch_quat).clone())
+    for flips, charged in (([True, True], False), ([False, False], True)):
+        t = replace(targets, axis_flip=torch.tensor(flips))
+        plain = stablepose_loss(out, two, t)[1]["patch"]
+        sided = stablepose_loss(out, two, t, patch_side_weight=0.01)[1]["patch"]
+        gap = float((sided - plain).detach())
+        assert (gap > 1e-3) == charged, (flips, gap)
+    with pytest.raises(ValueError, match="patch_side_weight"):
+        stablepose_loss(out, two, targets, patch_side_weight=float("nan"))
+
+
 @pytest.mark.parametrize("channels", [(4,), (7, 4)])
 def test_relation_network_matches_the_pairwise_definition(channels):
     """The context is the max over valid ordered pairs i != j of MLP([f_i, f_j]), computed here

@@ -294,13 +294,14 @@ def test_checkpoint_whose_config_is_not_a_dict_is_refused(baseline, tmp_path):
 
 
 def test_recipe_options_train_load_and_resume_older_runs(baseline, data_dir, tmp_path):
-    """The kit's rotation and patch-distance options change the losses, are rebuilt by
+    """The kit's rotation and patch-loss options change the losses, are rebuilt by
     load_run, and a run saved before they existed (its config.json without them) still
     resumes and loads."""
     full = _rows(baseline[0])[1]
     for name, overrides in [("sixd", dict(rotation="6d")), ("scaled", dict(coord_scale=10.0)),
                             ("turned", dict(augment_rotation=True)),
-                            ("rms", dict(patch_distance="rms"))]:
+                            ("rms", dict(patch_distance="rms")),
+                            ("side", dict(patch_side_weight=0.01))]:
         run = tmp_path / name
         train(data_dir, run, default_config("tiny", epochs=2, **overrides), progress=False)
         rows = _rows(run)
@@ -315,6 +316,8 @@ def test_recipe_options_train_load_and_resume_older_runs(baseline, data_dir, tmp
         default_config("tiny", coord_scale=0.0)
     with pytest.raises(ValueError, match="patch_distance"):
         default_config("tiny", patch_distance="squared")
+    with pytest.raises(ValueError, match="patch_side_weight"):
+        default_config("tiny", patch_side_weight=-1.0)
     # An older run: the options absent from its saved configuration.
     run = tmp_path / "older"
     train(data_dir, run, default_config("tiny", epochs=1), progress=False)
@@ -323,7 +326,7 @@ def test_recipe_options_train_load_and_resume_older_runs(baseline, data_dir, tmp
         del ckpt["config"][key]
     torch.save(ckpt, run / "last.pt")
     older = train_module.load_run(run / "last.pt")[1]
-    assert (older.rotation, older.patch_distance) == ("quat", "abs")
+    assert (older.rotation, older.patch_distance, older.patch_side_weight) == ("quat", "abs", 0.0)
     train(data_dir, run, default_config("tiny", epochs=2), resume=True, progress=False)
     assert len(_rows(run)) == 2
 
