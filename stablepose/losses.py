@@ -69,7 +69,8 @@ they teach a plane's tilt: while the predicted plane lies off the true one by mo
 tilt moves the patch's points (offset > tilt x patch radius), every point is on one side, the
 absolute distances' signs are all equal, and their gradient with respect to the tilt is the
 mean lever arm about the centre, about zero; the root mean square's is
-``tilt * mean(lever^2) / rms``, which only weakens as the offset grows."""
+``tilt * mean(lever^2) / rms``, which only weakens as the offset grows. Measured: no change
+(80 epochs on two parts, ``book/training_cpu.md`` section 6)."""
 
 PATCH_PLANE, PATCH_CYLINDER = 0, 1
 """Patch kinds (``PoseTargets.patch_kind``)."""
