@@ -1,6 +1,6 @@
 """Why a network learns (or not) to turn: rotation errors on training crops, and a fast probe.
 
-Two measurements behind ``book/training_cpu.md``:
+The measurements behind ``book/training_cpu.md``:
 
 * :func:`record_errors`: a trained network's errors on the prepared crops of any split
   (:meth:`stablepose.inference.StablePoseEstimator.estimate_prepared`: its route, group
@@ -194,7 +194,7 @@ def patch_head_errors(checkpoint, data_dir, split: str, keys=None, obj_ids=None,
     """
     from scipy.spatial.transform import Rotation
 
-    from stablepose.experiments import patch_dof_errors
+    from stablepose.experiments import _mm_deg, patch_dof_errors
     from stablepose.geometry import make_transform
     from stablepose.inference import StablePoseEstimator
     from stablepose.prepare import PreparedDataset, PrepareSettings, prepare_dataset
@@ -208,8 +208,7 @@ def patch_head_errors(checkpoint, data_dir, split: str, keys=None, obj_ids=None,
 
     def measure(T_patch, T_gt, center, direction):
         turned = float(direction @ T_patch[:3, :3] @ T_gt[:3, :3].T @ direction) < 0
-        errors = patch_dof_errors(T_patch, T_gt, center, direction)
-        return np.abs(np.r_[errors[:3] * 1e3, np.degrees(errors[3:])]), turned
+        return np.abs(_mm_deg(patch_dof_errors(T_patch, T_gt, center, direction))), turned
 
     rows = []
     for start in range(0, len(ds), batch_size):

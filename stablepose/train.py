@@ -75,12 +75,11 @@ TRAINED_BEFORE_LOSS_OPTIONS = dict(loss_balance="mean", fallbacks_on_all=True,
                                    axis_center_weight=0.0)
 """How runs were trained before their configuration recorded these options (the kit's
 balance then); :func:`load_run` reads a configuration without them so."""
-TRAINED_BEFORE_ROTATION_OPTIONS = dict(rotation="quat", coord_scale=1.0, augment_rotation=False,
-                                       obj_ids=None, patch_distance="abs",
-                                       patch_side_weight=0.0)
+TRAINED_BEFORE_RECIPE_OPTIONS = dict(rotation="quat", coord_scale=1.0, augment_rotation=False,
+                                     obj_ids=None, patch_distance="abs", patch_side_weight=0.0)
 """How runs were trained before their configuration recorded these options (the paper's
-quaternions, metres, no augmentation, absolute point-to-patch distances): read so by
-:func:`load_run` and when resuming."""
+quaternions, metres, no augmentation, absolute point-to-patch distances, no side term): read
+so by :func:`load_run` and when resuming."""
 METRIC_COLUMNS = ("epoch", "lr", "warmup", "train_loss",
                   *(f"train_{p}" for p in LOSS_PARTS), "val_loss",
                   *(f"val_{p}" for p in LOSS_PARTS), "seconds")
@@ -141,7 +140,8 @@ class TrainConfig:
             object (an experiment's option: one part, or the asymmetric ones).
         patch_distance: how Eqs. (2)-(3) average a patch's point distances, ``"abs"`` (the
             paper's absolute distances) or ``"rms"`` (the kit's option: their root mean
-            square, which keeps teaching a plane's tilt while its offset is wrong; see
+            square, which keeps teaching a plane's tilt while its offset is wrong; measured:
+            no change, ``book/training_cpu.md`` section 6; see
             :data:`stablepose.losses.PATCH_DISTANCES`).
         patch_side_weight: metres; 0, the paper's Eqs. (2)-(3). Above 0 (the kit's option),
             each patch term also counts this times the mismatch of the patch's normal (axis)
@@ -311,7 +311,7 @@ def _resumed_config(config: TrainConfig, ckpt: dict, out: Path) -> TrainConfig:
     if config.max_symmetries is None:
         config = replace(config, max_symmetries=ckpt["config"].get("max_symmetries"))
     free = ("epochs", "num_threads")
-    saved = {k: v for k, v in {**TRAINED_BEFORE_ROTATION_OPTIONS, **ckpt["config"]}.items()
+    saved = {k: v for k, v in {**TRAINED_BEFORE_RECIPE_OPTIONS, **ckpt["config"]}.items()
              if k not in free}
     mine = {k: v for k, v in asdict(config).items() if k not in free}
     if saved != mine:
@@ -654,7 +654,7 @@ def load_run(path, map_location="cpu") -> tuple[StablePoseNet, TrainConfig]:
     ckpt = read_checkpoint(path, map_location=map_location)
     known = {f.name for f in fields(TrainConfig)}
     try:
-        saved = {**TRAINED_BEFORE_LOSS_OPTIONS, **TRAINED_BEFORE_ROTATION_OPTIONS,
+        saved = {**TRAINED_BEFORE_LOSS_OPTIONS, **TRAINED_BEFORE_RECIPE_OPTIONS,
                  **ckpt["config"]}
         config = TrainConfig(**{k: v for k, v in saved.items() if k in known})
         net = _build_model(config)

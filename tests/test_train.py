@@ -322,7 +322,7 @@ def test_recipe_options_train_load_and_resume_older_runs(baseline, data_dir, tmp
     run = tmp_path / "older"
     train(data_dir, run, default_config("tiny", epochs=1), progress=False)
     ckpt = torch.load(run / "last.pt", weights_only=True)
-    for key in train_module.TRAINED_BEFORE_ROTATION_OPTIONS:
+    for key in train_module.TRAINED_BEFORE_RECIPE_OPTIONS:
         del ckpt["config"][key]
     torch.save(ckpt, run / "last.pt")
     older = train_module.load_run(run / "last.pt")[1]
