@@ -104,6 +104,8 @@ from stablepose.metrics import (
     ErrorRecord,
     compute_recalls,
     pose_errors,
+    SISO_VSD_THRESHOLD,
+    paired_recall_gain,
     recall,
     symmetry_transforms,
 )
@@ -112,7 +114,7 @@ __all__ = ["Variant", "VARIANTS", "CLASSICAL", "PROFILE_PRESETS", "CLASSICAL_MAX
            "DOF_NAMES", "PATCH_CONSTRAINED", "PATCH_CURVES", "Target", "test_targets", "siso_keys",
            "by_frame", "target_instance", "train_variant",
            "variant_config", "per_dof_errors", "patch_dof_errors", "evaluate_run",
-           "evaluate_classical", "summarize", "recall_curves", "per_dof_table",
+           "evaluate_classical", "summarize", "recall_gains", "recall_curves", "per_dof_table",
            "per_dof_patch_table", "reproduce"]
 
 
@@ -636,6 +638,38 @@ def summarize(rows: Sequence[dict]) -> dict:
     return out
 
 
+def recall_gains(rows: Sequence[dict], baseline: Sequence[dict]) -> dict:
+    """How much higher one method's ADI and VSD recalls are than a baseline's on the same
+    targets, each with its paired standard error (:func:`stablepose.metrics.
+    paired_recall_gain`).
+
+    Args:
+        rows, baseline: the two methods' records (:func:`evaluate_run`); the targets of
+            ``rows`` at least :data:`stablepose.metrics.MIN_VISIB_FRACT` visible, as in
+            :func:`summarize`, each of which ``baseline`` must have too.
+
+    Returns:
+        dict: ``n_targets``, ``adi``, ``adi_se``, ``vsd``, ``vsd_se`` (gains, rows minus
+        baseline, as fractions of the targets).
+    """
+    def key(r):
+        return r["scene_id"], r["im_id"], r["gt_index"]
+
+    kept = [r for r in rows if r["visib_fract"] >= MIN_VISIB_FRACT]
+    theirs = {key(r): r for r in baseline}
+    missing = [key(r) for r in kept if key(r) not in theirs]
+    if not kept or missing:
+        raise ValueError(f"baseline: expected a record for each of the {len(kept)} targets of "
+                         f"rows, {len(missing)} missing (e.g. {missing[:1]})")
+    pairs = [(r, theirs[key(r)]) for r in kept]
+    d = np.array([a["diameter"] for a, _ in pairs], dtype=float)
+    out = {"n_targets": len(pairs)}
+    for name, threshold in (("adi", SISO_ADD_THRESHOLD * d), ("vsd", SISO_VSD_THRESHOLD)):
+        out[name], out[f"{name}_se"] = paired_recall_gain(
+            [a[name] for a, _ in pairs], [b[name] for _, b in pairs], threshold)
+    return out
+
+
 def recall_curves(rows: Sequence[dict]) -> list[dict]:
     """Recall against the threshold: ADI < f x diameter over :data:`ADI_FRACTIONS`, and
     e_VSD < th over :data:`VSD_THRESHOLDS`. Rows ``method, metric, threshold, recall``."""
@@ -988,7 +1022,10 @@ def reproduce(profile: str = "tiny", out_dir="reproduce", data=None, seed: int =
     on_peer_targets = {mine: summarize(_rows_of(rows[mine], peer_keys & siso))} \
         if peers and peer_keys & siso and mine in rows else {}
     paper = paper_table(tree.root)
-    tables = _tables(names, peers, summaries, vivo, paper)
+    full = _rows_of(rows["stablepose"], siso) if "stablepose" in rows else []
+    gains = {name: recall_gains(full, r) for name, r in rows.items()
+             if full and name != "stablepose" and len(_rows_of(r, siso)) == len(siso)}
+    tables = _tables(names, peers, summaries, vivo, paper, gains)
     patch_table = per_dof_patch_table([p for n in patch_rows for p in patch_rows[n]])
     figures = _figures(out, rows, patch_rows, patch_table, dataset, known)
     atomic_write_bytes(out / "main_table.csv", _csv_bytes(tables["main"], TABLE_FIELDS))
@@ -1017,14 +1054,18 @@ def reproduce(profile: str = "tiny", out_dir="reproduce", data=None, seed: int =
 
 
 TABLE_FIELDS = ("method", "label", "n_targets", "adi", "vsd", "adds", "n_targets_vivo",
-                "adi_vivo", "vsd_vivo", "seconds", "ar_mssd", "paper_adi", "paper_vsd",
-                "paper_adds", "paper_adi_vivo", "paper_vsd_vivo", "paper_seconds")
+                "adi_vivo", "vsd_vivo", "seconds", "ar_mssd", "gain_adi", "gain_adi_se",
+                "gain_vsd", "gain_vsd_se", "paper_adi", "paper_vsd", "paper_adds",
+                "paper_adi_vivo", "paper_vsd_vivo", "paper_seconds")
 """Columns of main_table.csv, ablation_table.csv and options_table.csv (recalls to 3
 decimals, as in the report): SiSo ``n_targets``, ADI, VSD and ADD(-S) recalls; the same ADI
 and VSD over the ViVo targets (blank for a peer run on a subset); seconds per object;
 ``ar_mssd``, BOP 2019's average MSSD recall (thresholds 0.05-0.5 x diameter, symmetries
 resolved, SiSo targets): stricter than ADI, which forgives a wrong pose whose surface lies
-near the right one (common on compact parts); the paper's numbers for the dataset
+near the right one (common on compact parts); ``gain_adi``, ``gain_vsd``: how much higher
+StablePose's SiSo recall is than the row's on the same targets, with ``*_se`` its paired
+standard error (:func:`recall_gains`; blank for StablePose itself and for a peer run on a
+subset of the targets); the paper's numbers for the dataset
 (:func:`paper_table`: T-LESS, its Tables 1 and 3, or LM-O, its Table 2, whose ADI/ADD is the
 ``paper_adds`` column)."""
 
@@ -1041,11 +1082,12 @@ def paper_table(root) -> str:
 
 
 def _tables(names: Sequence[str], peers: Sequence[str], summaries: dict, vivo: dict,
-            paper: str = "tless") -> dict:
+            paper: str = "tless", gains: dict | None = None) -> dict:
     known = {v.name: v for v in VARIANTS}
+    gains = gains or {}
 
     def row(name, label, paper_adi=None, paper_vsd=None, paper_seconds=None, paper_vivo=None):
-        s, v = summaries[name], vivo.get(name, {})
+        s, v, g = summaries[name], vivo.get(name, {}), gains.get(name, {})
         paper_adds = None
         if paper == "lmo":  # Table 2 reports ADI/ADD and VSD only, for some of the rows
             lmo = LMO_PAPER.get(name, {})
@@ -1055,7 +1097,9 @@ def _tables(names: Sequence[str], peers: Sequence[str], summaries: dict, vivo: d
                     vsd=_fmt(s["vsd"]), adds=_fmt(s["adds"]),
                     n_targets_vivo=v.get("n_targets", ""), adi_vivo=_fmt(v.get("adi")),
                     vsd_vivo=_fmt(v.get("vsd")), seconds=_fmt(s["seconds"]),
-                    ar_mssd=_fmt(s["ar_mssd"]), paper_adi=_fmt(paper_adi, 2),
+                    ar_mssd=_fmt(s["ar_mssd"]), gain_adi=_fmt(g.get("adi")),
+                    gain_adi_se=_fmt(g.get("adi_se")), gain_vsd=_fmt(g.get("vsd")),
+                    gain_vsd_se=_fmt(g.get("vsd_se")), paper_adi=_fmt(paper_adi, 2),
                     paper_vsd=_fmt(paper_vsd, 2), paper_adds=_fmt(paper_adds, 2),
                     paper_adi_vivo=_fmt(paper_vivo and paper_vivo[0], 2),
                     paper_vsd_vivo=_fmt(paper_vivo and paper_vivo[1], 2),
@@ -1186,6 +1230,9 @@ def _md_table(rows: Sequence[dict], main: bool) -> str:
     if main:
         head += " ViVo targets | ADI ViVo | VSD ViVo | s / object | AR_MSSD |"
         rule += "---:|---:|---:|---:|---:|"
+    else:
+        head += " StablePose's gain: ADI | VSD |"
+        rule += "---:|---:|"
     head += " paper ADI | paper VSD | paper ADD(-S) |" + (
         " paper ADI ViVo | paper VSD ViVo | paper s |" if main else "")
     rule += "---:|---:|---:|" + ("---:|---:|---:|" if main else "")
@@ -1196,12 +1243,20 @@ def _md_table(rows: Sequence[dict], main: bool) -> str:
         if main:
             cells += [str(r["n_targets_vivo"]) or "-", r["adi_vivo"] or "-",
                       r["vsd_vivo"] or "-", r["seconds"], r["ar_mssd"]]
+        else:
+            cells += [_gain_cell(r, "adi"), _gain_cell(r, "vsd")]
         cells += [r["paper_adi"] or "-", r["paper_vsd"] or "-", r["paper_adds"] or "-"]
         if main:
             cells += [r["paper_adi_vivo"] or "-", r["paper_vsd_vivo"] or "-",
                       r["paper_seconds"] or "-"]
         lines.append("| " + " | ".join(cells) + " |")
     return "\n".join(lines)
+
+
+def _gain_cell(row: dict, metric: str) -> str:
+    """A table row's gain as ``+0.028 ± 0.012`` (``-`` where there is none)."""
+    gain, se = row[f"gain_{metric}"], row[f"gain_{metric}_se"]
+    return "-" if not gain else f"{float(gain):+.3f} ± {se or '-'}"
 
 
 def format_table(rows: Sequence[dict], seconds: bool = True) -> str:
@@ -1292,7 +1347,12 @@ def _report(profile, tree, seed, command, tables, summaries, figures, config, n_
         "One- and two-patch groups: every group of the object's patches, averaged with "
         "uniform weights (the paper's reading); size- and distance-based sampling change which "
         "triplets are sampled, their poses are still averaged by stability. The paper names "
-        "the \"w/o inter-patch contextual feature\" ablation without a number for it.",
+        "the \"w/o inter-patch contextual feature\" ablation without a number for it. "
+        "StablePose's gain: its recall minus the row's on the same SiSo targets, ± the "
+        "standard error of the per-target differences (paired: the targets every method finds "
+        "easy or hard cancel out, so it is smaller than two independent recalls' errors); a "
+        "gain above two of them is a margin beyond the noise of this test set, not of the "
+        "training seed.",
         "",
         _md_table(tables["ablation"], False),
         "",

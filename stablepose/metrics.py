@@ -70,6 +70,7 @@ __all__ = [
     "ErrorRecord",
     "pose_errors",
     "recall",
+    "paired_recall_gain",
     "compute_recalls",
     "rot_trans_errors",
     "box_iou",
@@ -435,6 +436,32 @@ def recall(errors, threshold) -> float:
                          f"shape {th.shape}")
     with np.errstate(invalid="ignore"):
         return float(np.mean(e < th))
+
+
+def paired_recall_gain(errors_a, errors_b, threshold) -> tuple[float, float]:
+    """How much higher method A's recall is than method B's on the same targets, and the
+    standard error of that gain.
+
+    Each target is correct or not for each method, as in :func:`recall` (an error strictly
+    below the threshold; NaN and inf count as wrong). The gain is recall(A) - recall(B), the
+    mean of the per-target differences (+1, 0 or -1); its standard error is theirs, std / sqrt(N)
+    with ddof 1 (NaN for one target). Pairing the targets takes out what two independent
+    recalls' errors would count twice: the targets that every method finds easy or hard.
+
+    Args:
+        errors_a, errors_b: (N,) float, the same N targets in the same order.
+        threshold: a scalar, or (N,) per-target thresholds.
+    """
+    a, b = (np.asarray(e, dtype=np.float64) for e in (errors_a, errors_b))
+    if a.shape != b.shape:
+        raise ValueError(f"errors_b: expected the shape of errors_a {a.shape} (the same "
+                         f"targets), found {b.shape}")
+    recall(a, threshold)  # the same checks of the errors and the threshold
+    th = np.asarray(threshold, dtype=np.float64)
+    with np.errstate(invalid="ignore"):
+        diff = (a < th).astype(np.float64) - (b < th).astype(np.float64)
+    se = float(np.std(diff, ddof=1) / math.sqrt(len(diff))) if len(diff) > 1 else math.nan
+    return float(diff.mean()), se
 
 
 def _field(records: Sequence[ErrorRecord], name: str) -> np.ndarray | None:

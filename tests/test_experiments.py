@@ -246,6 +246,32 @@ def test_report_numbers_equal_the_csvs(reproduced):
         assert r["add_s"] == (r["adi"] if symmetric else r["add"])
 
 
+def test_ablation_gains_are_the_paired_differences_of_the_target_records(reproduced):
+    out, _, _ = reproduced
+    ablation = _report_rows((out / "report.md").read_text())["Ablations (Table 3 of the paper)"]
+    full = {(r["scene_id"], r["im_id"], r["gt_index"]): r
+            for r in _siso(_read_csv(out / "targets" / "stablepose.csv"))}
+    rows = {r["method"]: r for r in _read_csv(out / "ablation_table.csv")}
+    assert rows["stablepose"]["gain_adi"] == "" and ablation["stablepose"][4:6] == ["-", "-"]
+    for name in ("no_patch_pose", "two_patch"):
+        theirs = {(r["scene_id"], r["im_id"], r["gt_index"]): r
+                  for r in _read_csv(out / "targets" / f"{name}.csv")}
+        for metric, threshold in (("adi", lambda r: 0.1 * float(r["diameter"])),
+                                  ("vsd", lambda r: 0.3)):
+            diff = np.array([float(float(a[metric]) < threshold(a))
+                             - float(float(theirs[k][metric]) < threshold(a))
+                             for k, a in full.items()])
+            assert rows[name][f"gain_{metric}"] == f"{diff.mean():.3f}"
+            assert rows[name][f"gain_{metric}_se"] == f"{diff.std(ddof=1) / len(diff) ** 0.5:.3f}"
+        assert ablation[name][4] == f"{float(rows[name]['gain_adi']):+.3f} ± " \
+            f"{rows[name]['gain_adi_se']}"
+    records = [{**r, **{f: float(r[f]) for f in ("visib_fract", "diameter", "adi", "vsd")}}
+               for r in full.values()]
+    assert experiments.recall_gains(records, records[::-1])["vsd_se"] == 0.0
+    with pytest.raises(ValueError, match="1 missing"):
+        experiments.recall_gains(records, records[1:])
+
+
 def test_siso_keeps_the_most_visible_instance_of_each_object_and_image():
     T = experiments.Target
     targets = [T(0, 0, 0, 1, 0.4), T(0, 0, 1, 1, 0.9), T(0, 0, 2, 2, 0.3), T(0, 1, 0, 1, 0.5),

@@ -372,6 +372,26 @@ def test_recall_small_lists():
     assert metrics.recall([1.0, 1.0, 3.0], [2.0, 0.5, 4.0]) == pytest.approx(2 / 3)
 
 
+def test_paired_recall_gain_hand_computed():
+    # A right where B is wrong on targets 0 and 1, B right where A is wrong on target 2, both
+    # right on 3, both wrong on 4 (inf, NaN): differences +1, +1, -1, 0, 0.
+    a = [0.1, 0.1, 0.5, 0.1, math.inf]
+    b = [0.5, 0.5, 0.1, 0.1, math.nan]
+    gain, se = metrics.paired_recall_gain(a, b, 0.3)
+    diff = np.array([1, 1, -1, 0, 0.0])
+    assert gain == pytest.approx(metrics.recall(a, 0.3) - metrics.recall(b, 0.3)) == 0.2
+    assert se == pytest.approx(diff.std(ddof=1) / math.sqrt(5))
+    # Pairing: a method against itself has no noise, where two independent recalls would.
+    assert metrics.paired_recall_gain(a, a, 0.3) == (0.0, 0.0)
+    assert math.isnan(metrics.paired_recall_gain([0.1], [0.5], 0.3)[1])
+    # Per-target thresholds: 3 is wrong under 2, right under 4.
+    assert metrics.paired_recall_gain([1.0, 3.0], [3.0, 3.0], [2.0, 4.0])[0] == 0.5
+    with pytest.raises(ValueError, match="errors_b"):
+        metrics.paired_recall_gain([0.1, 0.2], [0.1], 0.3)
+    with pytest.raises(ValueError, match="threshold"):
+        metrics.paired_recall_gain([0.1, 0.2], [0.1, 0.2], [0.3])
+
+
 def test_compute_recalls_hand_computed():
     d = 0.1
     good = metrics.ErrorRecord(d, add=0.005, adi=0.004, vsd=0.2, vsd_bop19=(0.0,) * 10,
