@@ -101,11 +101,11 @@ from stablepose.inference import ICP_HYPOTHESES
 from stablepose.metrics import (
     MIN_VISIB_FRACT,
     SISO_ADD_THRESHOLD,
+    SISO_VSD_THRESHOLD,
     ErrorRecord,
     compute_recalls,
-    pose_errors,
-    SISO_VSD_THRESHOLD,
     paired_recall_gain,
+    pose_errors,
     recall,
     symmetry_transforms,
 )
