@@ -115,7 +115,7 @@ __all__ = ["Variant", "VARIANTS", "CLASSICAL", "PROFILE_PRESETS", "CLASSICAL_MAX
            "by_frame", "target_instance", "train_variant",
            "variant_config", "per_dof_errors", "patch_dof_errors", "evaluate_run",
            "evaluate_classical", "summarize", "recall_gains", "recall_curves", "per_dof_table",
-           "per_dof_patch_table", "reproduce"]
+           "per_dof_patch_table", "write_target_rows", "read_target_rows", "reproduce"]
 
 
 @dataclass(frozen=True)
@@ -738,7 +738,7 @@ def _call_path(csv_path: Path) -> Path:
     return csv_path.with_suffix(".call.json")
 
 
-def _write_target_rows(path: Path, rows: Sequence[dict],
+def write_target_rows(path: Path, rows: Sequence[dict],
                        fields: Sequence[str] = ROW_FIELDS, settings: dict | None = None,
                        call: str | None = None) -> None:
     """Write rows as CSV; with ``settings``, then a ``NAME.settings.json`` beside it, and with
@@ -748,7 +748,7 @@ def _write_target_rows(path: Path, rows: Sequence[dict],
     def cell(k, v):
         if k == "pose":
             return "" if v is None else " ".join(repr(float(x)) for x in np.ravel(v))
-        return repr(v) if isinstance(v, float) else v
+        return repr(float(v)) if isinstance(v, float) else v
 
     _call_path(path).unlink(missing_ok=True)
     atomic_write_bytes(path, _csv_bytes([{k: cell(k, r[k]) for k in fields} for r in rows],
@@ -769,7 +769,11 @@ def _measuring_call(csv_path: Path) -> str | None:
     return call if isinstance(call, str) else None
 
 
-def _read_target_rows(path: Path, fields: Sequence[str] = ROW_FIELDS) -> list[dict]:
+def read_target_rows(path: Path, fields: Sequence[str] = ROW_FIELDS) -> list[dict]:
+    """The rows of a CSV written by :func:`write_target_rows` (``targets/NAME.csv`` of
+    :func:`reproduce`, or :data:`PATCH_FIELDS` rows), with their numbers as numbers and the
+    pose as a (4, 4) array (None where the estimate had none)."""
+    path = Path(path)
     ints = {"scene_id", "im_id", "gt_index", "obj_id", "patch"}
     text = {"method", "status", "route", "refined_from", "kind"}
     rows = []
@@ -839,7 +843,7 @@ def train_variant(run: Path, data: Path, config, progress: bool) -> bool:
 def _cached_rows(csv_path: Path, newer_than: Path | None,
                  fields: Sequence[str] = ROW_FIELDS, settings: dict | None = None
                  ) -> list[dict] | None:
-    """Rows cached by :func:`_write_target_rows`, or None when missing, older than
+    """Rows cached by :func:`write_target_rows`, or None when missing, older than
     ``newer_than``, written with other columns (by an earlier version) or (with
     ``settings``) with other settings."""
     if not csv_path.is_file():
@@ -854,7 +858,7 @@ def _cached_rows(csv_path: Path, newer_than: Path | None,
         if not saved.is_file() or json.loads(saved.read_text()) != json.loads(
                 json.dumps(settings)):
             return None
-    return _read_target_rows(csv_path, fields)
+    return read_target_rows(csv_path, fields)
 
 
 def reproduce(profile: str = "tiny", out_dir="reproduce", data=None, seed: int = 0,
@@ -974,8 +978,8 @@ def reproduce(profile: str = "tiny", out_dir="reproduce", data=None, seed: int =
                                       patch_errors=patches)
             if patches:
                 patch_rows[name] = [p for r in rows[name] for p in r["patches"]]
-                _write_target_rows(patch_cache, patch_rows[name], PATCH_FIELDS)
-            _write_target_rows(cache, rows[name], call=call)
+                write_target_rows(patch_cache, patch_rows[name], PATCH_FIELDS)
+            write_target_rows(cache, rows[name], call=call)
         measured[name] = _measuring_call(cache)
         timings[f"evaluate {name}"] = time.perf_counter() - tic
     icp_settings = _icp_settings()
@@ -987,7 +991,7 @@ def reproduce(profile: str = "tiny", out_dir="reproduce", data=None, seed: int =
         if rows[ICP_ROW] is None:
             rows[ICP_ROW] = evaluate_run(run, dataset, targets, ICP_ROW, seed, progress,
                                          icp=True)
-            _write_target_rows(cache, rows[ICP_ROW], settings=settings, call=call)
+            write_target_rows(cache, rows[ICP_ROW], settings=settings, call=call)
         measured[ICP_ROW] = _measuring_call(cache)
         timings[f"evaluate {ICP_ROW}"] = time.perf_counter() - tic
     cap = CLASSICAL_MAX_TARGETS[profile] if max_classical_targets is None \
@@ -1002,7 +1006,7 @@ def reproduce(profile: str = "tiny", out_dir="reproduce", data=None, seed: int =
         rows[name] = _cached_rows(cache, None, settings=icp_settings)
         if rows[name] is None or len(rows[name]) != len(classical_targets):
             rows[name] = evaluate_classical(dataset, name, classical_targets, seed, progress)
-            _write_target_rows(cache, rows[name], settings=icp_settings, call=call)
+            write_target_rows(cache, rows[name], settings=icp_settings, call=call)
         measured[name] = _measuring_call(cache)
         timings[f"evaluate {name}"] = time.perf_counter() - tic
 

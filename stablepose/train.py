@@ -288,7 +288,7 @@ def _write_metrics(path: Path, history: list[dict]) -> None:
     writer = csv.DictWriter(buf, fieldnames=METRIC_COLUMNS, lineterminator="\n")
     writer.writeheader()
     for row in history:
-        writer.writerow({k: repr(v) if isinstance(v, float) else v for k, v in row.items()})
+        writer.writerow({k: repr(float(v)) if isinstance(v, float) else v for k, v in row.items()})
     atomic_write_bytes(path, buf.getvalue().encode())
 
 

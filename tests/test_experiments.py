@@ -6,6 +6,7 @@ import csv
 import dataclasses
 import json
 import math
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -272,6 +273,40 @@ def test_ablation_gains_are_the_paired_differences_of_the_target_records(reprodu
         experiments.recall_gains(records, records[1:])
 
 
+def test_recorded_runs_pair_the_same_targets():
+    """The records chapter 04 reads: four runs on the same 92 targets, the patch rows of the
+    two full ones, and the gains it prints recomputed from them."""
+    recorded = Path(experiments.__file__).parent / "data" / "recorded"
+    rows = experiments.read_target_rows(recorded / "two_parts_targets.csv")
+    by_method = {}
+    for r in rows:
+        by_method.setdefault(r["method"], set()).add((r["scene_id"], r["im_id"], r["gt_index"]))
+    assert sorted(by_method) == ["no_patch_pose_seed0", "no_patch_pose_seed1",
+                                 "stablepose_seed0", "stablepose_seed1"]
+    assert all(keys == by_method["stablepose_seed0"] and len(keys) == 92
+               for keys in by_method.values())
+    assert {r["obj_id"] for r in rows} == {12, 14} and all(r["pose"] is None for r in rows)
+    patches = experiments.read_target_rows(recorded / "two_parts_patches.csv",
+                                           experiments.PATCH_FIELDS)
+    assert {p["method"] for p in patches} == {"stablepose_seed0", "stablepose_seed1"}
+    assert {p["kind"] for p in patches} == {"plane", "cylinder"}
+    runs = {m: [r for r in rows if r["method"] == m] for m in by_method}
+    gain = experiments.recall_gains(runs["stablepose_seed1"], runs["no_patch_pose_seed1"])
+    assert (round(gain["vsd"], 3), round(gain["vsd_se"], 3)) == (0.098, 0.044)
+
+
+def test_target_rows_survive_a_round_trip(tmp_path):
+    row = dict(zip(experiments.ROW_FIELDS, ["m", 0, 1, 2, 3, 0.5, 0.1, "ok", "stable groups", "",
+                                            0.02, 0.01, 0.005, 0.005, 0.02, 0.25,
+                                            *np.arange(6.0), np.eye(4)], strict=True))
+    missed = {**row, "status": "no pose", "pose": None, "adi": math.inf}
+    experiments.write_target_rows(tmp_path / "rows.csv", [row, missed])
+    back = experiments.read_target_rows(str(tmp_path / "rows.csv"))
+    assert back[1]["pose"] is None and back[1]["adi"] == math.inf
+    np.testing.assert_array_equal(back[0].pop("pose"), np.eye(4))
+    assert back[0] == {k: v for k, v in row.items() if k != "pose"}
+
+
 def test_siso_keeps_the_most_visible_instance_of_each_object_and_image():
     T = experiments.Target
     targets = [T(0, 0, 0, 1, 0.4), T(0, 0, 1, 1, 0.9), T(0, 0, 2, 2, 0.3), T(0, 1, 0, 1, 0.5),
@@ -484,9 +519,9 @@ def test_report_says_which_call_measured_each_rows_times(reproduced, tmp_path):
     assert "need not compare" in experiments._timing_provenance({"ppf": None}, now)
     # A CSV written without a call id, or rewritten after one, has no measuring call.
     path = tmp_path / "rows.csv"
-    experiments._write_target_rows(path, [], call=now)
+    experiments.write_target_rows(path, [], call=now)
     assert experiments._measuring_call(path) == now
-    experiments._write_target_rows(path, [])
+    experiments.write_target_rows(path, [])
     assert experiments._measuring_call(path) is None
 
 
