@@ -1235,7 +1235,7 @@ def _md_table(rows: Sequence[dict], main: bool) -> str:
         head += " ViVo targets | ADI ViVo | VSD ViVo | s / object | AR_MSSD |"
         rule += "---:|---:|---:|---:|---:|"
     else:
-        head += " StablePose's gain: ADI | VSD |"
+        head += " StablePose's gain in ADI | gain in VSD |"
         rule += "---:|---:|"
     head += " paper ADI | paper VSD | paper ADD(-S) |" + (
         " paper ADI ViVo | paper VSD ViVo | paper s |" if main else "")
