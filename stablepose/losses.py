@@ -56,6 +56,7 @@ __all__ = [
     "point_to_point", "point_to_plane", "point_to_axis", "axis_rotation_loss",
     "assign_hypotheses", "assigned_sum", "best_match", "best_of",
     "PoseTargets", "stablepose_loss", "dense_point_loss", "BALANCES", "PATCH_DISTANCES",
+    "check_patch_options",
 ]
 
 BALANCES = ("paper", "mean")
@@ -183,6 +184,17 @@ def point_to_axis(R_pred, t_pred, R_gt, t_gt, points, axis_point, axis_dir, radi
     w = x_model - a_model
     radial = w - (w * d_model).sum(-1, keepdim=True) * d_model
     return _average_distance(safe_norm(radial) - radius[..., None], distance)
+
+
+def check_patch_options(patch_distance: str, patch_side_weight: float) -> None:
+    """Raise a ValueError unless ``patch_distance`` is one of :data:`PATCH_DISTANCES` and
+    ``patch_side_weight`` (metres) a finite number >= 0 (:func:`stablepose_loss`'s options)."""
+    if not (math.isfinite(patch_side_weight) and patch_side_weight >= 0):
+        raise ValueError(f"patch_side_weight: expected a finite number >= 0, found "
+                         f"{patch_side_weight}")
+    if patch_distance not in PATCH_DISTANCES:
+        raise ValueError(f"patch_distance: expected one of {PATCH_DISTANCES}, found "
+                         f"{patch_distance!r}")
 
 
 def _average_distance(signed: torch.Tensor, distance: str) -> torch.Tensor:
@@ -500,12 +512,7 @@ def stablepose_loss(output: NetworkOutput, batch: PatchBatch, targets: PoseTarge
         raise ValueError(f"symmetric: expected 'all' or 'best', found {symmetric!r}")
     if balance not in BALANCES:
         raise ValueError(f"balance: expected one of {BALANCES}, found {balance!r}")
-    if not (math.isfinite(patch_side_weight) and patch_side_weight >= 0):
-        raise ValueError(f"patch_side_weight: expected a finite number >= 0, found "
-                         f"{patch_side_weight}")
-    if patch_distance not in PATCH_DISTANCES:
-        raise ValueError(f"patch_distance: expected one of {PATCH_DISTANCES}, found "
-                         f"{patch_distance!r}")
+    check_patch_options(patch_distance, patch_side_weight)
     targets.check(batch)
     n_poses = batch.n_poses                                                # (B,)
     continuous = batch.sym_class == SYM_CONTINUOUS                         # (B,)

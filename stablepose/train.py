@@ -53,8 +53,8 @@ from stablepose.data.bop import atomic_write_bytes
 from stablepose.data.generate import TRAIN_SPLIT
 from stablepose.losses import (
     BALANCES,
-    PATCH_DISTANCES,
     PoseTargets,
+    check_patch_options,
     dense_point_loss,
     stablepose_loss,
 )
@@ -192,12 +192,7 @@ class TrainConfig:
             raise ValueError(f"rotation: expected one of {ROTATIONS}, found {self.rotation!r}")
         if self.symmetric not in ("all", "best"):
             raise ValueError(f"symmetric: expected 'all' or 'best', found {self.symmetric!r}")
-        if not (math.isfinite(self.patch_side_weight) and self.patch_side_weight >= 0):
-            raise ValueError(f"patch_side_weight: expected a finite number >= 0, found "
-                             f"{self.patch_side_weight}")
-        if self.patch_distance not in PATCH_DISTANCES:
-            raise ValueError(f"patch_distance: expected one of {PATCH_DISTANCES}, found "
-                             f"{self.patch_distance!r}")
+        check_patch_options(self.patch_distance, self.patch_side_weight)
         if self.loss_balance not in BALANCES:
             raise ValueError(f"loss_balance: expected one of {BALANCES}, found "
                              f"{self.loss_balance!r}")
