@@ -638,15 +638,17 @@ def summarize(rows: Sequence[dict]) -> dict:
     return out
 
 
-def recall_gains(rows: Sequence[dict], baseline: Sequence[dict]) -> dict:
+def recall_gains(rows: Sequence, baseline: Sequence) -> dict:
     """How much higher one method's ADI and VSD recalls are than a baseline's on the same
     targets, each with its paired standard error (:func:`stablepose.metrics.
     paired_recall_gain`).
 
     Args:
-        rows, baseline: the two methods' records (:func:`evaluate_run`); the targets of
-            ``rows`` at least :data:`stablepose.metrics.MIN_VISIB_FRACT` visible, as in
-            :func:`summarize`, each of which ``baseline`` must have too.
+        rows, baseline: the two methods' records (:func:`evaluate_run`); or lists of the
+            records of several runs of each (seeds), paired run by run, each target's
+            difference averaged over the pairs. The targets are those of ``rows`` (its first
+            run) at least :data:`stablepose.metrics.MIN_VISIB_FRACT` visible, as in
+            :func:`summarize`; every run must have a record of each.
 
     Returns:
         dict: ``n_targets``, ``adi``, ``adi_se``, ``vsd``, ``vsd_se`` (gains, rows minus
@@ -655,18 +657,25 @@ def recall_gains(rows: Sequence[dict], baseline: Sequence[dict]) -> dict:
     def key(r):
         return r["scene_id"], r["im_id"], r["gt_index"]
 
-    kept = [r for r in rows if r["visib_fract"] >= MIN_VISIB_FRACT]
-    theirs = {key(r): r for r in baseline}
-    missing = [key(r) for r in kept if key(r) not in theirs]
+    def runs(x):
+        return [x] if x and isinstance(x[0], dict) else list(x)
+
+    mine, theirs = runs(rows), runs(baseline)
+    if not mine or len(mine) != len(theirs):
+        raise ValueError(f"baseline: expected as many runs as rows ({len(mine)}), found "
+                         f"{len(theirs)}")
+    kept = [key(r) for r in mine[0] if r["visib_fract"] >= MIN_VISIB_FRACT]
+    by_key = [{key(r): r for r in run} for run in mine + theirs]
+    missing = [k for k in kept for run in by_key if k not in run]
     if not kept or missing:
         raise ValueError(f"baseline: expected a record for each of the {len(kept)} targets of "
-                         f"rows, {len(missing)} missing (e.g. {missing[:1]})")
-    pairs = [(r, theirs[key(r)]) for r in kept]
-    d = np.array([a["diameter"] for a, _ in pairs], dtype=float)
-    out = {"n_targets": len(pairs)}
+                         f"rows in every run, {len(missing)} missing (e.g. {missing[:1]})")
+    d = np.array([by_key[0][k]["diameter"] for k in kept], dtype=float)
+    out = {"n_targets": len(kept)}
     for name, threshold in (("adi", SISO_ADD_THRESHOLD * d), ("vsd", SISO_VSD_THRESHOLD)):
+        errors = np.array([[run[k][name] for k in kept] for run in by_key])
         out[name], out[f"{name}_se"] = paired_recall_gain(
-            [a[name] for a, _ in pairs], [b[name] for _, b in pairs], threshold)
+            errors[:len(mine)], errors[len(mine):], threshold)
     return out
 
 

@@ -449,17 +449,20 @@ def paired_recall_gain(errors_a, errors_b, threshold) -> tuple[float, float]:
     recalls' errors would count twice: the targets that every method finds easy or hard.
 
     Args:
-        errors_a, errors_b: (N,) float, the same N targets in the same order.
+        errors_a, errors_b: (N,) float, the same N targets in the same order; or (S, N) for S
+            runs of each method (seeds), paired run by run: each target's difference is then
+            averaged over the S pairs before the mean and its standard error.
         threshold: a scalar, or (N,) per-target thresholds.
     """
     a, b = (np.asarray(e, dtype=np.float64) for e in (errors_a, errors_b))
-    if a.shape != b.shape:
-        raise ValueError(f"errors_b: expected the shape of errors_a {a.shape} (the same "
-                         f"targets), found {b.shape}")
-    recall(a, threshold)  # the same checks of the errors and the threshold
+    if a.shape != b.shape or a.ndim not in (1, 2):
+        raise ValueError(f"errors_b: expected the shape of errors_a, (N,) or (S, N) (the same "
+                         f"targets), found {b.shape} and {a.shape}")
+    for run in (*np.atleast_2d(a), *np.atleast_2d(b)):
+        recall(run, threshold)  # the same checks of the errors and the threshold
     th = np.asarray(threshold, dtype=np.float64)
     with np.errstate(invalid="ignore"):
-        diff = (a < th).astype(np.float64) - (b < th).astype(np.float64)
+        diff = np.atleast_2d((a < th).astype(np.float64) - (b < th)).mean(axis=0)
     se = float(np.std(diff, ddof=1) / math.sqrt(len(diff))) if len(diff) > 1 else math.nan
     return float(diff.mean()), se
 

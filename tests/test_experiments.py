@@ -293,6 +293,11 @@ def test_recorded_runs_pair_the_same_targets():
     runs = {m: [r for r in rows if r["method"] == m] for m in by_method}
     gain = experiments.recall_gains(runs["stablepose_seed1"], runs["no_patch_pose_seed1"])
     assert (round(gain["vsd"], 3), round(gain["vsd_se"], 3)) == (0.098, 0.044)
+    both = experiments.recall_gains([runs["stablepose_seed0"], runs["stablepose_seed1"]],
+                                    [runs["no_patch_pose_seed0"], runs["no_patch_pose_seed1"]])
+    assert (round(both["vsd"], 3), round(both["vsd_se"], 3)) == (0.087, 0.027)
+    with pytest.raises(ValueError, match="as many runs"):
+        experiments.recall_gains([runs["stablepose_seed0"]], [])
 
 
 def test_target_rows_survive_a_round_trip(tmp_path):

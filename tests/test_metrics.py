@@ -384,6 +384,10 @@ def test_paired_recall_gain_hand_computed():
     # Pairing: a method against itself has no noise, where two independent recalls would.
     assert metrics.paired_recall_gain(a, a, 0.3) == (0.0, 0.0)
     assert math.isnan(metrics.paired_recall_gain([0.1], [0.5], 0.3)[1])
+    # Two runs of each (seeds): each target's difference averaged over the pairs first.
+    gain, se = metrics.paired_recall_gain([a, b], [b, b], 0.3)
+    halves = np.array([0.5, 0.5, -0.5, 0, 0.0])
+    assert gain == pytest.approx(0.1) and se == pytest.approx(halves.std(ddof=1) / math.sqrt(5))
     # Per-target thresholds: 3 is wrong under 2, right under 4.
     assert metrics.paired_recall_gain([1.0, 3.0], [3.0, 3.0], [2.0, 4.0])[0] == 0.5
     with pytest.raises(ValueError, match="errors_b"):
