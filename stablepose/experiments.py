@@ -114,8 +114,9 @@ __all__ = ["Variant", "VARIANTS", "CLASSICAL", "PROFILE_PRESETS", "CLASSICAL_MAX
            "DOF_NAMES", "PATCH_CONSTRAINED", "PATCH_CURVES", "Target", "test_targets", "siso_keys",
            "by_frame", "target_instance", "train_variant",
            "variant_config", "per_dof_errors", "patch_dof_errors", "evaluate_run",
-           "evaluate_classical", "summarize", "recall_gains", "recall_curves", "per_dof_table",
-           "per_dof_patch_table", "write_target_rows", "read_target_rows", "reproduce"]
+           "evaluate_classical", "summarize", "recall_gains", "dof_error_gains", "recall_curves",
+           "per_dof_table", "per_dof_patch_table", "write_target_rows", "read_target_rows",
+           "reproduce"]
 
 
 @dataclass(frozen=True)
@@ -638,21 +639,16 @@ def summarize(rows: Sequence[dict]) -> dict:
     return out
 
 
-def recall_gains(rows: Sequence, baseline: Sequence) -> dict:
-    """How much higher one method's ADI and VSD recalls are than a baseline's on the same
-    targets, each with its paired standard error (:func:`stablepose.metrics.
-    paired_recall_gain`).
+def _paired_runs(rows: Sequence, baseline: Sequence) -> tuple[list, list[dict], int]:
+    """The targets two methods' records share, for paired comparisons.
 
     Args:
-        rows, baseline: the two methods' records (:func:`evaluate_run`); or lists of the
-            records of several runs of each (seeds), paired run by run, each target's
-            difference averaged over the pairs. The targets are those of ``rows`` (its first
-            run) at least :data:`stablepose.metrics.MIN_VISIB_FRACT` visible, as in
-            :func:`summarize`; every run must have a record of each.
+        rows, baseline: one run's records each, or lists of several runs' records (seeds).
 
     Returns:
-        dict: ``n_targets``, ``adi``, ``adi_se``, ``vsd``, ``vsd_se`` (gains, rows minus
-        baseline, as fractions of the targets).
+        (keys, by_key, n_rows): the keys of the targets of ``rows`` (its first run) at least
+        :data:`stablepose.metrics.MIN_VISIB_FRACT` visible; one ``{key: record}`` per run,
+        the runs of ``rows`` first (``n_rows`` of them), then the baseline's.
     """
     def key(r):
         return r["scene_id"], r["im_id"], r["gt_index"]
@@ -670,13 +666,66 @@ def recall_gains(rows: Sequence, baseline: Sequence) -> dict:
     if not kept or missing:
         raise ValueError(f"baseline: expected a record for each of the {len(kept)} targets of "
                          f"rows in every run, {len(missing)} missing (e.g. {missing[:1]})")
+    return kept, by_key, len(mine)
+
+
+def recall_gains(rows: Sequence, baseline: Sequence) -> dict:
+    """How much higher one method's ADI and VSD recalls are than a baseline's on the same
+    targets, each with its paired standard error (:func:`stablepose.metrics.
+    paired_recall_gain`).
+
+    Args:
+        rows, baseline: the two methods' records (:func:`evaluate_run`); or lists of the
+            records of several runs of each (seeds), paired run by run, each target's
+            difference averaged over the pairs. The targets are those of ``rows`` (its first
+            run) at least :data:`stablepose.metrics.MIN_VISIB_FRACT` visible, as in
+            :func:`summarize`; every run must have a record of each.
+
+    Returns:
+        dict: ``n_targets``, ``adi``, ``adi_se``, ``vsd``, ``vsd_se`` (gains, rows minus
+        baseline, as fractions of the targets).
+    """
+    kept, by_key, n_rows = _paired_runs(rows, baseline)
     d = np.array([by_key[0][k]["diameter"] for k in kept], dtype=float)
     out = {"n_targets": len(kept)}
     for name, threshold in (("adi", SISO_ADD_THRESHOLD * d), ("vsd", SISO_VSD_THRESHOLD)):
         errors = np.array([[run[k][name] for k in kept] for run in by_key])
         out[name], out[f"{name}_se"] = paired_recall_gain(
-            errors[:len(mine)], errors[len(mine):], threshold)
+            errors[:n_rows], errors[n_rows:], threshold)
     return out
+
+
+def dof_error_gains(rows: Sequence, baseline: Sequence) -> dict:
+    """How much lower one method's mean absolute error is than a baseline's in each of the
+    six DoFs (:data:`DOF_FIELDS`), on the same targets, with paired standard errors: the
+    numbers behind the paper's Fig. 4 claim that the full method has the lower errors.
+
+    Args:
+        rows, baseline: as in :func:`recall_gains` (one run each, or several runs, seeds,
+            paired run by run and each target's difference averaged over the pairs).
+
+    Returns:
+        dict: ``n_targets`` (those every run estimated a pose for; the others, ``n_missing``,
+        have no per-DoF error and are left out), ``dofs`` (:data:`DOF_NAMES`), ``units``,
+        ``gain`` and ``gain_se`` (six each: baseline's |error| minus rows', mm or degrees, so
+        a positive gain is a lower error; the standard error of the per-target differences,
+        ddof 1), ``mean`` and ``baseline_mean`` (the two methods' mean |errors| on those
+        targets).
+    """
+    kept, by_key, n_rows = _paired_runs(rows, baseline)
+    E = np.abs(np.array([[[run[k][f] for f in DOF_FIELDS] for k in kept] for run in by_key],
+                        dtype=np.float64))                                # (runs, N, 6)
+    posed = np.all(np.isfinite(E), axis=(0, 2))
+    if posed.sum() < 2:
+        raise ValueError(f"rows: expected at least two targets with a pose in every run, "
+                         f"found {int(posed.sum())} of {len(kept)}")
+    mine, theirs = E[:n_rows, posed].mean(axis=0), E[n_rows:, posed].mean(axis=0)  # (N, 6)
+    diff = theirs - mine
+    return {"n_targets": int(posed.sum()), "n_missing": int((~posed).sum()),
+            "dofs": list(DOF_NAMES), "units": ["mm"] * 3 + ["deg"] * 3,
+            "gain": diff.mean(axis=0).tolist(),
+            "gain_se": (diff.std(axis=0, ddof=1) / math.sqrt(len(diff))).tolist(),
+            "mean": mine.mean(axis=0).tolist(), "baseline_mean": theirs.mean(axis=0).tolist()}
 
 
 def recall_curves(rows: Sequence[dict]) -> list[dict]:

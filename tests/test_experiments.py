@@ -296,8 +296,45 @@ def test_recorded_runs_pair_the_same_targets():
     both = experiments.recall_gains([runs["stablepose_seed0"], runs["stablepose_seed1"]],
                                     [runs["no_patch_pose_seed0"], runs["no_patch_pose_seed1"]])
     assert (round(both["vsd"], 3), round(both["vsd_se"], 3)) == (0.087, 0.027)
+    dof = experiments.dof_error_gains([runs["stablepose_seed0"], runs["stablepose_seed1"]],
+                                      [runs["no_patch_pose_seed0"], runs["no_patch_pose_seed1"]])
+    assert dof["n_targets"] == 92 and all(g > 0 for g in dof["gain"])   # chapter 06's Fig. 4
     with pytest.raises(ValueError, match="as many runs"):
         experiments.recall_gains([runs["stablepose_seed0"]], [])
+
+
+def _dof_record(key, errors, visib=1.0):
+    """A target record with only what the paired comparisons read: key, visibility, six
+    signed per-DoF errors (mm, degrees)."""
+    return {"scene_id": 0, "im_id": key, "gt_index": 0, "visib_fract": visib, "diameter": 0.1,
+            **dict(zip(experiments.DOF_FIELDS, errors, strict=True))}
+
+
+def test_dof_error_gains_are_paired_differences_of_absolute_errors():
+    mine = [_dof_record(0, [1, -2, 0, 10, 0, 5]), _dof_record(1, [-1, 2, 0, -20, 0, 5]),
+            _dof_record(2, [3, 0, 0, 0, 0, 0], visib=0.05)]          # too little visible
+    theirs = [_dof_record(1, [3, 2, 1, 30, 0, 5]), _dof_record(0, [-2, -2, 1, 20, 0, 5]),
+              _dof_record(2, [0, 0, 0, 0, 0, 0])]
+    g = experiments.dof_error_gains(mine, theirs)
+    assert (g["n_targets"], g["n_missing"], g["dofs"]) == (2, 0, list(experiments.DOF_NAMES))
+    # Per-target |theirs| - |mine|: target 0: 1, 0, 1, 10, 0, 0; target 1: 2, 0, 1, 10, 0, 0.
+    np.testing.assert_allclose(g["gain"], [1.5, 0, 1, 10, 0, 0])
+    np.testing.assert_allclose(g["gain_se"], [0.5, 0, 0, 0, 0, 0])
+    np.testing.assert_allclose(g["mean"], [1, 2, 0, 15, 0, 5])
+    np.testing.assert_allclose(g["baseline_mean"], [2.5, 2, 1, 25, 0, 5])
+    # Two seeds: each target's difference averaged over the pairs before the statistics.
+    both = experiments.dof_error_gains([mine, mine], [theirs, mine])
+    np.testing.assert_allclose(both["gain"], [0.75, 0, 0.5, 5, 0, 0])
+    # A target without a pose in one run is left out of every run, and counted.
+    extra = _dof_record(3, [1, 1, 1, 1, 1, 1])
+    unposed = [_dof_record(0, [np.nan] * 6), *mine[1:], extra]
+    g = experiments.dof_error_gains([mine + [extra]] * 2, [theirs + [extra], unposed])
+    assert (g["n_targets"], g["n_missing"]) == (2, 1)
+    np.testing.assert_allclose(g["gain"], [0.5, 0, 0.25, 2.5, 0, 0])  # targets 1 and 3
+    with pytest.raises(ValueError, match="at least two targets with a pose"):
+        experiments.dof_error_gains(unposed[:3], theirs)
+    with pytest.raises(ValueError, match="1 missing"):
+        experiments.dof_error_gains(mine, theirs[1:])
 
 
 def test_target_rows_survive_a_round_trip(tmp_path):
