@@ -115,8 +115,8 @@ __all__ = ["Variant", "VARIANTS", "CLASSICAL", "PROFILE_PRESETS", "CLASSICAL_MAX
            "by_frame", "target_instance", "train_variant",
            "variant_config", "per_dof_errors", "patch_dof_errors", "evaluate_run",
            "evaluate_classical", "summarize", "recall_gains", "dof_error_gains", "recall_curves",
-           "per_dof_table", "per_dof_patch_table", "write_target_rows", "read_target_rows",
-           "reproduce"]
+           "per_dof_table", "abs_dof_errors", "per_dof_patch_table", "write_target_rows",
+           "read_target_rows", "reproduce"]
 
 
 @dataclass(frozen=True)
@@ -742,8 +742,10 @@ def recall_curves(rows: Sequence[dict]) -> list[dict]:
     return out
 
 
-def _abs_dof(rows: Sequence[dict]) -> np.ndarray:
-    """(N, 6) absolute per-DoF errors of the rows with a pose (mm, degrees)."""
+def abs_dof_errors(rows: Sequence[dict]) -> np.ndarray:
+    """(N, 6) absolute per-DoF errors (:data:`DOF_FIELDS`: mm, mm, mm, degrees x 3) of the
+    rows with a pose (targets or :data:`PATCH_FIELDS` patch rows), in their order; the arrays
+    :func:`stablepose.plots.per_dof_parallel_figure` draws."""
     E = np.abs(np.array([[r[f] for f in DOF_FIELDS] for r in rows], dtype=float)).reshape(-1, 6)
     return E[np.all(np.isfinite(E), axis=1)]
 
@@ -751,7 +753,7 @@ def _abs_dof(rows: Sequence[dict]) -> np.ndarray:
 def per_dof_table(rows: Sequence[dict]) -> dict:
     """Mean and median absolute per-DoF error (mm, degrees) over the rows with a pose (targets
     or :data:`PATCH_FIELDS` patch rows)."""
-    E = _abs_dof(rows)
+    E = abs_dof_errors(rows)
     if len(E) == 0:
         return {"n": 0, "mean": [math.nan] * 6, "median": [math.nan] * 6}
     return {"n": len(E), "mean": E.mean(axis=0).tolist(), "median": np.median(E, 0).tolist()}
@@ -1237,11 +1239,11 @@ def _figures(out: Path, rows: dict, patch_rows: dict, patch_table: list[dict],
         dof_rows, ("method", "dof", "unit", "n", "mean_abs", "median_abs")))
     atomic_write_bytes(out / "per_dof_patches.csv", _csv_bytes(patch_table, PATCH_TABLE_FIELDS))
     if fig5:
-        errors = {labels[n]: _abs_dof(rows[n]) for n in fig5}
+        errors = {labels[n]: abs_dof_errors(rows[n]) for n in fig5}
         light = {f"patch pose, {kind} (patch frame)"
                  + ("" if len(patch_rows) == 1 else f", {labels[n]}"): E
                  for n in patch_rows for kind in PATCH_CONSTRAINED
-                 if len(E := _abs_dof([p for p in patch_rows[n] if p["kind"] == kind]))}
+                 if len(E := abs_dof_errors([p for p in patch_rows[n] if p["kind"] == kind]))}
         fig = plots.per_dof_parallel_figure(errors, DOF_NAMES, light=light)
         fig.savefig(out / "fig_per_dof.png", dpi=110)
         plt.close(fig)
