@@ -19,7 +19,7 @@ figures. Output folder::
     OUT/main_table.csv      method, ADI / VSD recall (SiSo), seconds per object, paper's
     OUT/ablation_table.csv  the same for the ablations
     OUT/recall_curves.csv   recall against the ADI threshold (x diameter) and the VSD threshold
-    OUT/per_dof.csv         mean |error| per DoF (Fig. 4 of the paper)
+    OUT/per_dof.csv         mean |error| per DoF (Fig. 4 of the paper); StablePose's paired gains
     OUT/per_dof_patches.csv mean |error| per DoF of single patches' poses, per patch kind
     OUT/fig_per_dof.png  OUT/fig_recall_curves.png  OUT/fig_overlays.png
     OUT/report.md
@@ -710,22 +710,25 @@ def dof_error_gains(rows: Sequence, baseline: Sequence) -> dict:
         ``gain`` and ``gain_se`` (six each: baseline's |error| minus rows', mm or degrees, so
         a positive gain is a lower error; the standard error of the per-target differences,
         ddof 1), ``mean`` and ``baseline_mean`` (the two methods' mean |errors| on those
-        targets).
+        targets). As in :func:`stablepose.metrics.paired_recall_gain`, the standard errors
+        are NaN with one such target, and every figure is NaN with none.
     """
     kept, by_key, n_rows = _paired_runs(rows, baseline)
     E = np.abs(np.array([[[run[k][f] for f in DOF_FIELDS] for k in kept] for run in by_key],
                         dtype=np.float64))                                # (runs, N, 6)
     posed = np.all(np.isfinite(E), axis=(0, 2))
-    if posed.sum() < 2:
-        raise ValueError(f"rows: expected at least two targets with a pose in every run, "
-                         f"found {int(posed.sum())} of {len(kept)}")
-    mine, theirs = E[:n_rows, posed].mean(axis=0), E[n_rows:, posed].mean(axis=0)  # (N, 6)
+    n = int(posed.sum())
+    mine, theirs = E[:n_rows, posed].mean(axis=0), E[n_rows:, posed].mean(axis=0)  # (n, 6)
     diff = theirs - mine
-    return {"n_targets": int(posed.sum()), "n_missing": int((~posed).sum()),
+
+    def over_targets(values):
+        return values.mean(axis=0).tolist() if n else [math.nan] * 6
+
+    se = (diff.std(axis=0, ddof=1) / math.sqrt(n)).tolist() if n > 1 else [math.nan] * 6
+    return {"n_targets": n, "n_missing": len(kept) - n,
             "dofs": list(DOF_NAMES), "units": ["mm"] * 3 + ["deg"] * 3,
-            "gain": diff.mean(axis=0).tolist(),
-            "gain_se": (diff.std(axis=0, ddof=1) / math.sqrt(len(diff))).tolist(),
-            "mean": mine.mean(axis=0).tolist(), "baseline_mean": theirs.mean(axis=0).tolist()}
+            "gain": over_targets(diff), "gain_se": se,
+            "mean": over_targets(mine), "baseline_mean": over_targets(theirs)}
 
 
 def recall_curves(rows: Sequence[dict]) -> list[dict]:
@@ -857,6 +860,10 @@ def read_target_rows(path: Path, fields: Sequence[str] = ROW_FIELDS) -> list[dic
 
 def _fmt(x, digits: int = 3) -> str:
     return "" if x is None or (isinstance(x, float) and math.isnan(x)) else f"{x:.{digits}f}"
+
+
+def _fmt_signed(x, digits: int = 1) -> str:
+    return "" if x is None or (isinstance(x, float) and math.isnan(x)) else f"{x:+.{digits}f}"
 
 
 # ---------------------------------------------------------------------------------------
@@ -1090,8 +1097,10 @@ def reproduce(profile: str = "tiny", out_dir="reproduce", data=None, seed: int =
     gains = {name: recall_gains(full, r) for name, r in rows.items()
              if full and name != "stablepose" and len(_rows_of(r, siso)) == len(siso)}
     tables = _tables(names, peers, summaries, vivo, paper, gains)
+    dof_gains = {name: dof_error_gains(full, _rows_of(rows[name], siso))
+                 for name in PER_DOF_VARIANTS if name != "stablepose" and name in gains}
     patch_table = per_dof_patch_table([p for n in patch_rows for p in patch_rows[n]])
-    figures = _figures(out, rows, patch_rows, patch_table, dataset, known)
+    figures = _figures(out, rows, patch_rows, patch_table, dataset, known, dof_gains)
     atomic_write_bytes(out / "main_table.csv", _csv_bytes(tables["main"], TABLE_FIELDS))
     atomic_write_bytes(out / "ablation_table.csv", _csv_bytes(tables["ablation"], TABLE_FIELDS))
     atomic_write_bytes(out / "options_table.csv", _csv_bytes(tables["options"], TABLE_FIELDS))
@@ -1110,7 +1119,7 @@ def reproduce(profile: str = "tiny", out_dir="reproduce", data=None, seed: int =
     report = _report(profile, tree, seed, command, tables, summaries, figures,
                      used, len(targets), len(siso), len(classical_targets), names, seconds,
                      trained, timings, patch_table, on_peer_targets, measured, call,
-                     category_rows)
+                     dof_gains, category_rows)
     atomic_write_bytes(out / "report.md", report.encode())
     return dict(report=str(out / "report.md"), out_dir=str(out), main=tables["main"],
                 ablation=tables["ablation"], options=tables["options"], summaries=summaries,
@@ -1204,14 +1213,23 @@ def per_dof_patch_table(patch_rows: Sequence[dict]) -> list[dict]:
     return out
 
 
+PER_DOF_VARIANTS = ("patch_only", "no_patch_pose", "stablepose")
+"""The variants of the per-DoF figure and ``per_dof.csv`` (the paper's Fig. 4 curves)."""
+PER_DOF_FIELDS = ("method", "dof", "unit", "n", "mean_abs", "median_abs", "n_paired",
+                  "stablepose_lower_by", "stablepose_lower_by_se")
+"""Columns of ``per_dof.csv``: per variant and DoF, the mean and median |error| (mm or
+degrees) over its targets with a pose; for a variant other than StablePose, how much lower
+StablePose's mean |error| is on the ``n_paired`` SiSo targets both posed, ± its paired
+standard error (:func:`dof_error_gains`)."""
 PATCH_TABLE_FIELDS = ("method", "kind", "dof", "unit", "constrained", "n", "mean_abs",
                       "median_abs")
 """Columns of ``per_dof_patches.csv`` (:func:`per_dof_patch_table`)."""
 
 
 def _figures(out: Path, rows: dict, patch_rows: dict, patch_table: list[dict],
-             dataset: BopDataset, known: dict) -> dict:
-    """Write the figures and their CSVs; returns {figure name: file name} of those written."""
+             dataset: BopDataset, known: dict, dof_gains: dict) -> dict:
+    """Write the figures and their CSVs; returns {figure name: file name} of those written.
+    ``dof_gains``: variant -> :func:`dof_error_gains` of StablePose over it."""
     import matplotlib.pyplot as plt  # headless machines fall back to Agg by themselves
 
     from stablepose import plots
@@ -1228,15 +1246,19 @@ def _figures(out: Path, rows: dict, patch_rows: dict, patch_table: list[dict],
     plt.close(fig)
     written["recall curves"] = "fig_recall_curves.png"
 
-    fig5 = [n for n in ("patch_only", "no_patch_pose", "stablepose") if n in rows]
+    fig5 = [n for n in PER_DOF_VARIANTS if n in rows]
     dof_rows = []
     for n in fig5:
         table = per_dof_table(rows[n])
+        gain = dof_gains.get(n, {})
         for k, dof in enumerate(DOF_NAMES):
             dof_rows.append(dict(method=n, dof=dof, unit="mm" if k < 3 else "deg", n=table["n"],
-                                 mean_abs=table["mean"][k], median_abs=table["median"][k]))
-    atomic_write_bytes(out / "per_dof.csv", _csv_bytes(
-        dof_rows, ("method", "dof", "unit", "n", "mean_abs", "median_abs")))
+                                 mean_abs=table["mean"][k], median_abs=table["median"][k],
+                                 **({} if not gain else dict(
+                                     n_paired=gain["n_targets"],
+                                     stablepose_lower_by=gain["gain"][k],
+                                     stablepose_lower_by_se=gain["gain_se"][k]))))
+    atomic_write_bytes(out / "per_dof.csv", _csv_bytes(dof_rows, PER_DOF_FIELDS))
     atomic_write_bytes(out / "per_dof_patches.csv", _csv_bytes(patch_table, PATCH_TABLE_FIELDS))
     if fig5:
         errors = {labels[n]: abs_dof_errors(rows[n]) for n in fig5}
@@ -1341,9 +1363,33 @@ def format_table(rows: Sequence[dict], seconds: bool = True) -> str:
     return "\n".join(lines)
 
 
+def _dof_gains_markdown(dof_gains: dict) -> list[str]:
+    """Report lines: for each variant of the per-DoF figure, each DoF's mean |error| and
+    StablePose's on the same targets, with StablePose's paired gain
+    (:func:`dof_error_gains`); none without variants."""
+    if not dof_gains:
+        return []
+    labels = {v.name: v.label for v in VARIANTS}
+    first = next(iter(dof_gains.values()))
+    lines = ["## Per-DoF errors (Fig. 4 of the paper)", "",
+             "The paper's Fig. 4 claims that the group + patch losses give lower errors than "
+             "either alone. Each cell is the row's mean |error| -> StablePose's, on the SiSo "
+             "targets both posed (model frame, symmetries resolved), and how much lower "
+             "StablePose's is, ± the paired standard error of the per-target differences.", "",
+             "| method | targets | " + " | ".join(f"{d} ({u})" for d, u in
+                                                 zip(first["dofs"], first["units"], strict=True))
+             + " |", "|---|---:|" + "---:|" * len(first["dofs"])]
+    for name, g in dof_gains.items():
+        lines.append(f"| {labels.get(name, name)} (`{name}`) | {g['n_targets']} | " + " | ".join(
+            f"{_fmt(theirs, 1)} -> {_fmt(mine, 1)} ({_fmt_signed(x)} ± {_fmt(se, 1)})"
+            for theirs, mine, x, se in zip(g["baseline_mean"], g["mean"], g["gain"], g["gain_se"],
+                                           strict=True)) + " |")
+    return lines + [""]
+
+
 def _report(profile, tree, seed, command, tables, summaries, figures, config, n_targets,
             n_siso, n_classical, names, seconds, trained, timings, patch_table,
-            on_peer_targets, measured, call, category_rows=None) -> str:
+            on_peer_targets, measured, call, dof_gains, category_rows=None) -> str:
     import torch
 
     paper = paper_table(tree.root)
@@ -1420,6 +1466,7 @@ def _report(profile, tree, seed, command, tables, summaries, figures, config, n_
         "",
         _md_table(tables["ablation"], False),
         "",
+        *_dof_gains_markdown(dof_gains),
         *([] if not tables["options"] else [
             "## The kit's options against the paper's reading",
             "",

@@ -273,6 +273,32 @@ def test_ablation_gains_are_the_paired_differences_of_the_target_records(reprodu
         experiments.recall_gains(records, records[1:])
 
 
+def test_per_dof_gains_are_the_paired_differences_of_the_target_records(reproduced):
+    out, _, _ = reproduced
+    key = ("scene_id", "im_id", "gt_index")
+    full = {tuple(r[k] for k in key): r for r in _siso(_read_csv(out / "targets" /
+                                                                 "stablepose.csv"))}
+    theirs = {tuple(r[k] for k in key): r
+              for r in _read_csv(out / "targets" / "no_patch_pose.csv")}
+    posed = [k for k in full if full[k]["dt_x_mm"] not in ("", "nan")
+             and theirs[k]["dt_x_mm"] not in ("", "nan")]
+    dof = {r["dof"]: r for r in _read_csv(out / "per_dof.csv") if r["method"] == "no_patch_pose"}
+    assert len(dof) == 6 and int(dof["tx"]["n_paired"]) == len(posed) >= 2
+    for name, field in zip(experiments.DOF_NAMES, experiments.DOF_FIELDS, strict=True):
+        diff = np.array([abs(float(theirs[k][field])) - abs(float(full[k][field]))
+                         for k in posed])
+        assert float(dof[name]["stablepose_lower_by"]) == pytest.approx(diff.mean())
+        assert float(dof[name]["stablepose_lower_by_se"]) == pytest.approx(
+            diff.std(ddof=1) / len(diff) ** 0.5)
+    row = _report_rows((out / "report.md").read_text())[
+        "Per-DoF errors (Fig. 4 of the paper)"]["no_patch_pose"]
+    assert row[0] == str(len(posed)) and len(row) == 7
+    mean_tx = np.mean([abs(float(theirs[k]["dt_x_mm"])) for k in posed])
+    assert row[1].startswith(f"{mean_tx:.1f} -> ") and " ± " in row[1]
+    assert all(r["stablepose_lower_by"] == "" for r in _read_csv(out / "per_dof.csv")
+               if r["method"] == "stablepose")
+
+
 def test_recorded_runs_pair_the_same_targets():
     """The records chapter 04 reads: four runs on the same 92 targets, the patch rows of the
     two full ones, and the gains it prints recomputed from them."""
@@ -331,8 +357,11 @@ def test_dof_error_gains_are_paired_differences_of_absolute_errors():
     g = experiments.dof_error_gains([mine + [extra]] * 2, [theirs + [extra], unposed])
     assert (g["n_targets"], g["n_missing"]) == (2, 1)
     np.testing.assert_allclose(g["gain"], [0.5, 0, 0.25, 2.5, 0, 0])  # targets 1 and 3
-    with pytest.raises(ValueError, match="at least two targets with a pose"):
-        experiments.dof_error_gains(unposed[:3], theirs)
+    one = experiments.dof_error_gains(unposed[:3], theirs)            # target 1 only
+    assert (one["n_targets"], one["n_missing"]) == (1, 1) and np.isnan(one["gain_se"]).all()
+    np.testing.assert_allclose(one["gain"], [2, 0, 1, 10, 0, 0])
+    none = experiments.dof_error_gains(unposed[:1] + mine[2:], theirs[1:2] + theirs[2:])
+    assert none["n_targets"] == 0 and np.isnan(none["gain"]).all()
     with pytest.raises(ValueError, match="1 missing"):
         experiments.dof_error_gains(mine, theirs[1:])
 
