@@ -701,8 +701,9 @@ def dof_error_gains(rows: Sequence, baseline: Sequence) -> dict:
     numbers behind the paper's Fig. 4 claim that the full method has the lower errors.
 
     Args:
-        rows, baseline: as in :func:`recall_gains` (one run each, or several runs, seeds,
-            paired run by run and each target's difference averaged over the pairs).
+        rows, baseline: as in :func:`recall_gains`: one run each, or several runs of each
+            (seeds), each target's |error| then averaged over a method's runs before the two
+            are differenced (so the standard errors are over targets, not over training runs).
 
     Returns:
         dict: ``n_targets`` (those every run estimated a pose for; the others, ``n_missing``,
@@ -710,8 +711,9 @@ def dof_error_gains(rows: Sequence, baseline: Sequence) -> dict:
         ``gain`` and ``gain_se`` (six each: baseline's |error| minus rows', mm or degrees, so
         a positive gain is a lower error; the standard error of the per-target differences,
         ddof 1), ``mean`` and ``baseline_mean`` (the two methods' mean |errors| on those
-        targets). As in :func:`stablepose.metrics.paired_recall_gain`, the standard errors
-        are NaN with one such target, and every figure is NaN with none.
+        targets). As in :func:`stablepose.metrics.paired_recall_gain`, ``gain_se`` is NaN
+        with one such target; ``gain``, ``gain_se``, ``mean`` and ``baseline_mean`` are NaN
+        with none.
     """
     kept, by_key, n_rows = _paired_runs(rows, baseline)
     E = np.abs(np.array([[[run[k][f] for f in DOF_FIELDS] for k in kept] for run in by_key],
@@ -1097,7 +1099,7 @@ def reproduce(profile: str = "tiny", out_dir="reproduce", data=None, seed: int =
     gains = {name: recall_gains(full, r) for name, r in rows.items()
              if full and name != "stablepose" and len(_rows_of(r, siso)) == len(siso)}
     tables = _tables(names, peers, summaries, vivo, paper, gains)
-    dof_gains = {name: dof_error_gains(full, _rows_of(rows[name], siso))
+    dof_gains = {name: dof_error_gains(full, rows[name])
                  for name in PER_DOF_VARIANTS if name != "stablepose" and name in gains}
     patch_table = per_dof_patch_table([p for n in patch_rows for p in patch_rows[n]])
     figures = _figures(out, rows, patch_rows, patch_table, dataset, known, dof_gains)
@@ -1216,11 +1218,14 @@ def per_dof_patch_table(patch_rows: Sequence[dict]) -> list[dict]:
 PER_DOF_VARIANTS = ("patch_only", "no_patch_pose", "stablepose")
 """The variants of the per-DoF figure and ``per_dof.csv`` (the paper's Fig. 4 curves)."""
 PER_DOF_FIELDS = ("method", "dof", "unit", "n", "mean_abs", "median_abs", "n_paired",
+                  "n_unposed", "paired_mean_abs", "stablepose_paired_mean_abs",
                   "stablepose_lower_by", "stablepose_lower_by_se")
 """Columns of ``per_dof.csv``: per variant and DoF, the mean and median |error| (mm or
-degrees) over its targets with a pose; for a variant other than StablePose, how much lower
-StablePose's mean |error| is on the ``n_paired`` SiSo targets both posed, ± its paired
-standard error (:func:`dof_error_gains`)."""
+degrees) over all its targets with a pose (``n``, the figure's curves); for a variant other
+than StablePose, the comparison on the ``n_paired`` SiSo targets both posed (``n_unposed``
+SiSo targets left out, without a pose in one of the two): the variant's and StablePose's mean
+|error| there, and how much lower StablePose's is, ± its paired standard error
+(:func:`dof_error_gains`)."""
 PATCH_TABLE_FIELDS = ("method", "kind", "dof", "unit", "constrained", "n", "mean_abs",
                       "median_abs")
 """Columns of ``per_dof_patches.csv`` (:func:`per_dof_patch_table`)."""
@@ -1255,7 +1260,9 @@ def _figures(out: Path, rows: dict, patch_rows: dict, patch_table: list[dict],
             dof_rows.append(dict(method=n, dof=dof, unit="mm" if k < 3 else "deg", n=table["n"],
                                  mean_abs=table["mean"][k], median_abs=table["median"][k],
                                  **({} if not gain else dict(
-                                     n_paired=gain["n_targets"],
+                                     n_paired=gain["n_targets"], n_unposed=gain["n_missing"],
+                                     paired_mean_abs=gain["baseline_mean"][k],
+                                     stablepose_paired_mean_abs=gain["mean"][k],
                                      stablepose_lower_by=gain["gain"][k],
                                      stablepose_lower_by_se=gain["gain_se"][k]))))
     atomic_write_bytes(out / "per_dof.csv", _csv_bytes(dof_rows, PER_DOF_FIELDS))
@@ -1374,16 +1381,19 @@ def _dof_gains_markdown(dof_gains: dict) -> list[str]:
     lines = ["## Per-DoF errors (Fig. 4 of the paper)", "",
              "The paper's Fig. 4 claims that the group + patch losses give lower errors than "
              "either alone. Each cell is the row's mean |error| -> StablePose's, on the SiSo "
-             "targets both posed (model frame, symmetries resolved), and how much lower "
-             "StablePose's is, ± the paired standard error of the per-target differences.", "",
-             "| method | targets | " + " | ".join(f"{d} ({u})" for d, u in
-                                                 zip(first["dofs"], first["units"], strict=True))
+             "targets both posed (model frame, symmetries resolved; the unposed ones, without "
+             "a pose from one of the two, are left out), and how much lower StablePose's is, "
+             "± the paired standard error of the per-target differences.", "",
+             "| method | targets (unposed) | " + " | ".join(
+                 f"{d} ({u})" for d, u in zip(first["dofs"], first["units"], strict=True))
              + " |", "|---|---:|" + "---:|" * len(first["dofs"])]
     for name, g in dof_gains.items():
-        lines.append(f"| {labels.get(name, name)} (`{name}`) | {g['n_targets']} | " + " | ".join(
-            f"{_fmt(theirs, 1)} -> {_fmt(mine, 1)} ({_fmt_signed(x)} ± {_fmt(se, 1)})"
-            for theirs, mine, x, se in zip(g["baseline_mean"], g["mean"], g["gain"], g["gain_se"],
-                                           strict=True)) + " |")
+        cells = [f"{_fmt(theirs, 1) or '-'} -> {_fmt(mine, 1) or '-'} "
+                 f"({_fmt_signed(x) or '-'} ± {_fmt(se, 1) or '-'})"
+                 for theirs, mine, x, se in zip(g["baseline_mean"], g["mean"], g["gain"],
+                                                g["gain_se"], strict=True)]
+        lines.append(f"| {labels.get(name, name)} (`{name}`) | {g['n_targets']} "
+                     f"({g['n_missing']}) | " + " | ".join(cells) + " |")
     return lines + [""]
 
 

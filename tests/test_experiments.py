@@ -284,17 +284,24 @@ def test_per_dof_gains_are_the_paired_differences_of_the_target_records(reproduc
              and theirs[k]["dt_x_mm"] not in ("", "nan")]
     dof = {r["dof"]: r for r in _read_csv(out / "per_dof.csv") if r["method"] == "no_patch_pose"}
     assert len(dof) == 6 and int(dof["tx"]["n_paired"]) == len(posed) >= 2
-    for name, field in zip(experiments.DOF_NAMES, experiments.DOF_FIELDS, strict=True):
-        diff = np.array([abs(float(theirs[k][field])) - abs(float(full[k][field]))
-                         for k in posed])
-        assert float(dof[name]["stablepose_lower_by"]) == pytest.approx(diff.mean())
-        assert float(dof[name]["stablepose_lower_by_se"]) == pytest.approx(
-            diff.std(ddof=1) / len(diff) ** 0.5)
+    assert int(dof["tx"]["n_unposed"]) == len(full) - len(posed)
     row = _report_rows((out / "report.md").read_text())[
         "Per-DoF errors (Fig. 4 of the paper)"]["no_patch_pose"]
-    assert row[0] == str(len(posed)) and len(row) == 7
-    mean_tx = np.mean([abs(float(theirs[k]["dt_x_mm"])) for k in posed])
-    assert row[1].startswith(f"{mean_tx:.1f} -> ") and " ± " in row[1]
+    assert row[0] == f"{len(posed)} ({len(full) - len(posed)})" and len(row) == 7
+    for name, field, cell in zip(experiments.DOF_NAMES, experiments.DOF_FIELDS, row[1:],
+                                 strict=True):
+        mine = np.array([abs(float(full[k][field])) for k in posed])
+        their = np.array([abs(float(theirs[k][field])) for k in posed])
+        diff = their - mine
+        csv_row = {k: float(v) for k, v in dof[name].items()
+                   if k.startswith(("stablepose_", "paired_"))}
+        assert csv_row["stablepose_lower_by"] == pytest.approx(diff.mean())
+        assert csv_row["stablepose_lower_by_se"] == pytest.approx(
+            diff.std(ddof=1) / len(diff) ** 0.5)
+        assert csv_row["paired_mean_abs"] == pytest.approx(their.mean())
+        assert csv_row["stablepose_paired_mean_abs"] == pytest.approx(mine.mean())
+        assert cell == (f"{their.mean():.1f} -> {mine.mean():.1f} ({diff.mean():+.1f} ± "
+                        f"{diff.std(ddof=1) / len(diff) ** 0.5:.1f})")
     assert all(r["stablepose_lower_by"] == "" for r in _read_csv(out / "per_dof.csv")
                if r["method"] == "stablepose")
 
@@ -351,6 +358,8 @@ def test_dof_error_gains_are_paired_differences_of_absolute_errors():
     # Two seeds: each target's difference averaged over the pairs before the statistics.
     both = experiments.dof_error_gains([mine, mine], [theirs, mine])
     np.testing.assert_allclose(both["gain"], [0.75, 0, 0.5, 5, 0, 0])
+    assert both["n_targets"] == 2            # averaged per target, not pooled into 4 rows
+    np.testing.assert_allclose(both["gain_se"], [0.25, 0, 0, 0, 0, 0])
     # A target without a pose in one run is left out of every run, and counted.
     extra = _dof_record(3, [1, 1, 1, 1, 1, 1])
     unposed = [_dof_record(0, [np.nan] * 6), *mine[1:], extra]
