@@ -375,6 +375,26 @@ def test_dof_error_gains_are_paired_differences_of_absolute_errors():
         experiments.dof_error_gains(mine, theirs[1:])
 
 
+def test_recorded_whole_preset_runs_pair_the_same_targets():
+    """Chapter 06's second record: the shipped network and its ablation on the 679 targets."""
+    recorded = Path(experiments.__file__).parent / "data" / "recorded"
+    runs = {}
+    for r in experiments.read_target_rows(recorded / "small_cpu_targets.csv"):
+        runs.setdefault(r["method"], []).append(r)
+    assert sorted(runs) == ["no_patch_pose", "stablepose"]
+    keys = [{(r["scene_id"], r["im_id"], r["gt_index"]) for r in rows} for rows in runs.values()]
+    assert keys[0] == keys[1] and len(keys[0]) == 679
+    shipped = experiments.summarize(runs["stablepose"])
+    assert round(shipped["adi"], 3) == 0.767                  # the checkpoint README's figure
+    gain = experiments.recall_gains(runs["stablepose"], runs["no_patch_pose"])
+    assert (round(gain["adi"], 3), round(gain["adi_se"], 3)) == (0.029, 0.016)
+    dof = experiments.dof_error_gains(runs["stablepose"], runs["no_patch_pose"])
+    assert sum(g > 0 for g in dof["gain"]) == 5 and dof["n_missing"] == 0
+    patches = experiments.read_target_rows(recorded / "small_cpu_patches.csv",
+                                           experiments.PATCH_FIELDS)
+    assert {p["method"] for p in patches} == {"stablepose"} and len(patches) > 500
+
+
 def test_target_rows_survive_a_round_trip(tmp_path):
     row = dict(zip(experiments.ROW_FIELDS, ["m", 0, 1, 2, 3, 0.5, 0.1, "ok", "stable groups", "",
                                             0.02, 0.01, 0.005, 0.005, 0.02, 0.25,
