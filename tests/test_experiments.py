@@ -420,7 +420,7 @@ def test_icp_row_refines_the_stablepose_run(reproduced):
              for r in _read_csv(out / "targets" / "stablepose.csv")}
     refined = _read_csv(out / "targets" / "stablepose_icp.csv")
     assert len(refined) == len(plain)
-    moved = 0
+    moved, seconds, plain_seconds = 0, 0.0, 0.0
     for r in refined:
         p = plain[(r["scene_id"], r["im_id"], r["gt_index"])]
         assert r["route"] == p["route"] and r["status"] == p["status"]
@@ -429,8 +429,12 @@ def test_icp_row_refines_the_stablepose_run(reproduced):
         if r["pose"]:
             moved += not np.allclose(np.array(r["pose"].split(), float),
                                      np.array(p["pose"].split(), float), atol=1e-6)
-            assert float(r["seconds"]) > float(p["seconds"])     # ICP is timed with it
+            seconds += float(r["seconds"])
+            plain_seconds += float(p["seconds"])
     assert moved > 0
+    # ICP is timed with the estimate: over all targets, not per target (the two rows come from
+    # two passes, and on a loaded machine one target's plain pass can be the slower one).
+    assert seconds > plain_seconds
 
 
 def test_recall_tables_include_every_requested_variant(reproduced):
