@@ -376,23 +376,28 @@ def test_dof_error_gains_are_paired_differences_of_absolute_errors():
 
 
 def test_recorded_whole_preset_runs_pair_the_same_targets():
-    """Chapter 06's second record: the shipped network and its ablation on the 679 targets."""
+    """Chapter 06's second record: two seeds of the cpu network and its ablation, 679 targets."""
     recorded = Path(experiments.__file__).parent / "data" / "recorded"
     runs = {}
     for r in experiments.read_target_rows(recorded / "small_cpu_targets.csv"):
         runs.setdefault(r["method"], []).append(r)
-    assert sorted(runs) == ["no_patch_pose", "stablepose"]
+    assert sorted(runs) == ["no_patch_pose_seed0", "no_patch_pose_seed1",
+                            "stablepose_seed0", "stablepose_seed1"]
     keys = [{(r["scene_id"], r["im_id"], r["gt_index"]) for r in rows} for rows in runs.values()]
-    assert keys[0] == keys[1] and len(keys[0]) == 679
-    shipped = experiments.summarize(runs["stablepose"])
+    assert all(k == keys[0] for k in keys) and len(keys[0]) == 679
+    shipped = experiments.summarize(runs["stablepose_seed0"])
     assert round(shipped["adi"], 3) == 0.767                  # the checkpoint README's figure
-    gain = experiments.recall_gains(runs["stablepose"], runs["no_patch_pose"])
-    assert (round(gain["adi"], 3), round(gain["adi_se"], 3)) == (0.029, 0.016)
-    dof = experiments.dof_error_gains(runs["stablepose"], runs["no_patch_pose"])
+    full = [runs["stablepose_seed0"], runs["stablepose_seed1"]]
+    group_only = [runs["no_patch_pose_seed0"], runs["no_patch_pose_seed1"]]
+    gain = experiments.recall_gains(full, group_only)
+    assert (round(gain["adi"], 3), round(gain["adi_se"], 3)) == (0.033, 0.011)
+    assert gain["adi"] > 2 * gain["adi_se"]                   # Table 3's margin, issue 18
+    dof = experiments.dof_error_gains(full, group_only)
     assert sum(g > 0 for g in dof["gain"]) == 5 and dof["n_missing"] == 0
     patches = experiments.read_target_rows(recorded / "small_cpu_patches.csv",
                                            experiments.PATCH_FIELDS)
-    assert {p["method"] for p in patches} == {"stablepose"} and len(patches) > 500
+    assert {p["method"] for p in patches} == {"stablepose_seed0", "stablepose_seed1"}
+    assert len(patches) > 1000
 
 
 def test_target_rows_survive_a_round_trip(tmp_path):
