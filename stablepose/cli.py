@@ -100,8 +100,8 @@ def _add_train(sub) -> None:
                         "else train_primesense)")
     p.add_argument("--out", required=True, help="run folder")
     p.add_argument("--profile", choices=["tiny", "cpu", "paper"], default="tiny",
-                   help="network size and training defaults: tiny (seconds), cpu (20 epochs on "
-                        "the small preset, about 2 h on 2 shared cores), paper (published sizes)")
+                   help="network size and training defaults: tiny (seconds), cpu (30 epochs on "
+                        "the small preset, about 80 min on one thread), paper (published sizes)")
     p.add_argument("--epochs", type=int, default=None, help="epochs (default: the profile's)")
     p.add_argument("--batch-size", type=int, default=None,
                    help="objects per step over all processes (default: the profile's)")

@@ -230,15 +230,15 @@ PROFILE_DEFAULTS: dict[str, dict] = {
     "tiny": dict(profile="tiny", epochs=12, warmup_epochs=1, batch_size=4, lr=1e-3,
                  lr_step_epochs=2, max_groups=8, max_patches=8, val_fraction=0.2,
                  **TRAINED_BEFORE_LOSS_OPTIONS),
-    # cpu: the small preset (3 653 training crops) on a CPU. Measured with one thread per run
-    # and three runs sharing 2 cores: warm-up epochs 3-6.5 min, full epochs 4-10 min, 20 epochs
-    # about 2 h a StablePose run (reproduce --profile cpu trains the variants one by one).
-    # 20, not 12: from epoch 12 to 20 StablePose's ADI recall rose from 0.666 to 0.729 (a run
-    # of the earlier layout, whose context heads did not read the object feature).
+    # cpu: the small preset (3 653 training crops) on a CPU, sized to the two-hour budget of
+    # one StablePose run: alone on one thread an epoch takes 140-176 s, 30 epochs 80 min.
+    # 30 epochs with the decay every 3 (the same start and end learning rate as the earlier
+    # 20 with a decay every 2): VSD recall 0.261 against 0.208, +0.053 +- 0.016 paired on the
+    # 679 test targets, median rotation error 46.7 against 50.0 deg (book/training_cpu.md 8).
     # tiny and cpu keep the kit's loss options (equal means, fallback heads trained on every
     # object), with which their recorded runs were made; book/reproducing.md measures both.
-    "cpu": dict(profile="cpu", epochs=20, warmup_epochs=2, batch_size=16, lr=5e-4,
-                lr_step_epochs=2, max_groups=16, max_patches=12, val_fraction=0.1,
+    "cpu": dict(profile="cpu", epochs=30, warmup_epochs=2, batch_size=16, lr=5e-4,
+                lr_step_epochs=3, max_groups=16, max_patches=12, val_fraction=0.1,
                 **TRAINED_BEFORE_LOSS_OPTIONS),
     # paper: the paper's recipe and reading of the losses (the TrainConfig defaults); Adam,
     # lr 1e-4, weight decay 1e-4 and the decay (x 0.9 every 20 epochs) are the authors'

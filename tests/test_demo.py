@@ -22,6 +22,19 @@ def test_shipped_checkpoint_loads():
     assert config.profile in ("tiny", "cpu") and not net.training
 
 
+def test_shipped_checkpoint_is_the_cpu_profiles_network():
+    """The checkpoint README's recipe is `stablepose train --profile cpu`: the profile and the
+    shipped network must not drift apart (max_symmetries is raised to the data's at train time)."""
+    from dataclasses import asdict
+
+    from stablepose.train import default_config, load_run
+
+    _, config = load_run(demo.DEFAULT_CHECKPOINT)
+    profile = default_config("cpu")
+    assert {k for k, v in asdict(config).items() if getattr(profile, k) != v} == {
+        "max_symmetries"}
+
+
 def test_demo_one_ok_row_per_object(result):
     assert 4 <= len(result.objects) <= 6
     for k, o in enumerate(result.objects):
