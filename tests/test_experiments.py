@@ -385,8 +385,8 @@ def test_recorded_whole_preset_runs_pair_the_same_targets():
                             "stablepose_seed0", "stablepose_seed1"]
     keys = [{(r["scene_id"], r["im_id"], r["gt_index"]) for r in rows} for rows in runs.values()]
     assert all(k == keys[0] for k in keys) and len(keys[0]) == 679
-    shipped = experiments.summarize(runs["stablepose_seed0"])
-    assert round(shipped["adi"], 3) == 0.767                  # the checkpoint README's figure
+    earlier = experiments.summarize(runs["stablepose_seed0"])
+    assert round(earlier["adi"], 3) == 0.767   # the 20-epoch network the kit shipped before
     full = [runs["stablepose_seed0"], runs["stablepose_seed1"]]
     group_only = [runs["no_patch_pose_seed0"], runs["no_patch_pose_seed1"]]
     gain = experiments.recall_gains(full, group_only)
