@@ -437,17 +437,24 @@ def prepare_dataset(data_dir, split: str, settings: PrepareSettings, *,
         {"version": CACHE_VERSION, "tag": tag, "settings": asdict(settings),
          "sample_params": asdict(sample_params), "patch_params": asdict(patch_params),
          "models_sha256": models}, indent=2, sort_keys=True).encode())
-    frames = [(s, i) for s in dataset.scene_ids() for i in dataset.image_ids(s)]
-    # Until this preparation completes, the folder must not pass for a complete cache.
-    (root / "frames.json").unlink(missing_ok=True)
     from tqdm import tqdm
 
-    for scene_id, im_id in tqdm(frames, desc=f"prepare {split}", unit="frame",
+    frames = [(s, i) for s in dataset.scene_ids() for i in dataset.image_ids(s)]
+    stale = []                              # (scene, image, digest) of frames to prepare
+    for scene_id, im_id in tqdm(frames, desc=f"check {split}", unit="frame",
                                 disable=not progress):
-        index = root / f"{scene_id:06d}" / f"{im_id:06d}.json"
         source = dataset.frame_digest(scene_id, im_id)
-        if _index_is_current(root, index, source):
-            continue
+        if not _index_is_current(root, root / f"{scene_id:06d}" / f"{im_id:06d}.json", source):
+            stale.append((scene_id, im_id, source))
+    manifest = root / "frames.json"
+    if not stale and manifest.is_file() and json.loads(manifest.read_text()) == \
+            [list(f) for f in frames]:
+        return root  # complete: left untouched, so others may read it meanwhile (DDP ranks)
+    # Until this preparation completes, the folder must not pass for a complete cache.
+    manifest.unlink(missing_ok=True)
+    for scene_id, im_id, source in tqdm(stale, desc=f"prepare {split}", unit="frame",
+                                        disable=not progress):
+        index = root / f"{scene_id:06d}" / f"{im_id:06d}.json"
         skipped: list = []
         kept = []
         for sample in samples_from_frame(dataset, scene_id, im_id, sample_params,
@@ -458,7 +465,7 @@ def prepare_dataset(data_dir, split: str, settings: PrepareSettings, *,
         atomic_write_bytes(index, json.dumps({"kept": kept, "skipped": skipped,
                                               "source": source}).encode())
     # Written last: the frames of the split as it is now (a removed scene drops out).
-    atomic_write_bytes(root / "frames.json", json.dumps(frames).encode())
+    atomic_write_bytes(manifest, json.dumps(frames).encode())
     return root
 
 

@@ -485,7 +485,7 @@ def train(data_dir, out_dir, config: TrainConfig | None = None, resume: bool = F
         ckpt = read_checkpoint(last_path, _RESUME_KEYS, map_location=device)
         config = _resumed_config(config, ckpt, out)
 
-    # Data: rank 0 prepares the cache, the others then read it.
+    # Data: rank 0 prepares the cache; the others then find it complete, untouched.
     settings = PrepareSettings(**config.prepare_settings_kwargs())
     if rank == 0:
         root = prepare_dataset(data_dir, config.split, settings, progress=progress)
