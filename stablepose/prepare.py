@@ -433,10 +433,13 @@ def prepare_dataset(data_dir, split: str, settings: PrepareSettings, *,
     models = models_digest(dataset.models_dir)
     tag = _tag(settings, sample_params, patch_params, models)
     root = Path(data_dir) / "prepared" / split / tag
-    atomic_write_bytes(root / "settings.json", json.dumps(
+    settings_bytes = json.dumps(
         {"version": CACHE_VERSION, "tag": tag, "settings": asdict(settings),
          "sample_params": asdict(sample_params), "patch_params": asdict(patch_params),
-         "models_sha256": models}, indent=2, sort_keys=True).encode())
+         "models_sha256": models}, indent=2, sort_keys=True).encode()
+    settings_path = root / "settings.json"
+    if not settings_path.is_file() or settings_path.read_bytes() != settings_bytes:
+        atomic_write_bytes(settings_path, settings_bytes)
     from tqdm import tqdm
 
     frames = [(s, i) for s in dataset.scene_ids() for i in dataset.image_ids(s)]
@@ -449,7 +452,7 @@ def prepare_dataset(data_dir, split: str, settings: PrepareSettings, *,
     manifest = root / "frames.json"
     if not stale and manifest.is_file() and json.loads(manifest.read_text()) == \
             [list(f) for f in frames]:
-        return root  # complete: left untouched, so others may read it meanwhile (DDP ranks)
+        return root  # complete: left untouched, so others may read it meanwhile
     # Until this preparation completes, the folder must not pass for a complete cache.
     manifest.unlink(missing_ok=True)
     for scene_id, im_id, source in tqdm(stale, desc=f"prepare {split}", unit="frame",

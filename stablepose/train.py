@@ -485,14 +485,14 @@ def train(data_dir, out_dir, config: TrainConfig | None = None, resume: bool = F
         ckpt = read_checkpoint(last_path, _RESUME_KEYS, map_location=device)
         config = _resumed_config(config, ckpt, out)
 
-    # Data: rank 0 prepares the cache; the others then find it complete, untouched.
+    # Data: rank 0 prepares the cache and tells the others where it is (the broadcast waits
+    # for it), so they neither check it again nor touch it while rank 0 reads it.
     settings = PrepareSettings(**config.prepare_settings_kwargs())
-    if rank == 0:
-        root = prepare_dataset(data_dir, config.split, settings, progress=progress)
+    prepared = [prepare_dataset(data_dir, config.split, settings, progress=progress)
+                if rank == 0 else None]
     if distributed:
-        dist.barrier()
-    if rank != 0:
-        root = prepare_dataset(data_dir, config.split, settings)
+        dist.broadcast_object_list(prepared, src=0)
+    root = prepared[0]
     everything = PreparedDataset(root, config.profile, seed=config.seed)
     train_keys, val_keys = run_split(everything, config)
     if not train_keys:

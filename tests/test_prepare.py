@@ -147,13 +147,14 @@ def test_prepare_sample_matches_the_cached_item(data_dir, cache):
 def test_cache_is_reused_keyed_and_resumable(data_dir, cache):
     files = sorted(cache.glob("*/*.npz"))
     stamps = [f.stat().st_mtime_ns for f in files]
-    manifest = (cache / "frames.json").stat()
+    top = {name: (cache / name).stat() for name in ("frames.json", "settings.json")}
     assert prepare_dataset(data_dir, TRAIN_SPLIT, SETTINGS) == cache
     assert [f.stat().st_mtime_ns for f in files] == stamps
-    # A complete cache is left as it is: its manifest never goes missing under a reader (the
-    # other ranks of a torchrun training call prepare_dataset while rank 0 reads the cache).
-    assert (cache / "frames.json").stat().st_ino == manifest.st_ino
-    assert (cache / "frames.json").stat().st_mtime_ns == manifest.st_mtime_ns
+    # A complete cache is left as it is: its manifest never goes missing under a reader (a
+    # second training on the same data checking the cache while the first reads it).
+    for name, stat in top.items():
+        assert (cache / name).stat().st_ino == stat.st_ino
+        assert (cache / name).stat().st_mtime_ns == stat.st_mtime_ns
     settings = json.loads((cache / "settings.json").read_text())
     assert settings["settings"]["profile"] == "tiny"
     other = PrepareSettings(profile="tiny", max_groups=8, max_patches=8, strategy="size")
