@@ -1,5 +1,7 @@
 """Training crops per second of the ``cpu`` profile: the earlier path and the kit's, in this
-process, interleaved.
+process, interleaved. The network is the ``cpu`` one (``--network``; the profile itself now
+trains the ``tiny`` network, whose step ``--network tiny`` measures), the network of the
+ratios recorded for issue 18.
 
 - ``earlier``: every item re-reads its record's ``.npz`` file, each set abstraction
   samples its centroids with the torch loop and gathers ``[xyz - centroid, features]`` for
@@ -69,6 +71,8 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--data", help="dataset root; default: the tiny preset, generated")
     parser.add_argument("--steps", type=int, default=10, help="steps per path")
     parser.add_argument("--warmup", action="store_true", help="warm-up steps (patch loss only)")
+    parser.add_argument("--network", default="cpu", choices=["tiny", "cpu", "paper"],
+                        help="network size (default: cpu)")
     parser.add_argument("--method", default="stablepose", choices=training.METHODS,
                         help="the method trained (default: stablepose)")
     args = parser.parse_args(argv)
@@ -79,14 +83,14 @@ def main(argv: list[str] | None = None) -> None:
         data = args.data or tmp
         if args.data is None:
             generate(tmp, preset="tiny", progress=False)
-        config = training.default_config("cpu", method=args.method)
+        config = training.default_config("cpu", profile=args.network, method=args.method)
         root = prepare_dataset(data, config.split, PrepareSettings(
             **config.prepare_settings_kwargs()), progress=False)
         datasets = {name: PreparedDataset(root, config.profile, config.seed,
                                           keep_records=name == "kit")
                     for name in ("earlier", "kit")}
         needed = max(datasets["kit"].record(i).n_poses for i in range(len(datasets["kit"])))
-        config = replace(config, max_symmetries=max(get_profile("cpu").max_symmetries,
+        config = replace(config, max_symmetries=max(get_profile(config.profile).max_symmetries,
                                                     needed - 1))
         torch.manual_seed(config.seed)
         objectives = {"kit": training._Objective(training._build_model(config), config)}
@@ -129,8 +133,8 @@ def main(argv: list[str] | None = None) -> None:
                                          / abs(step_loss[against]))
     # The first step of each path reads the files and warms the allocator: left out.
     rate = {name: B / float(np.median(s[1:])) for name, s in seconds.items()}
-    print(f"cpu profile, {args.method}, batch {B}, {args.steps} interleaved steps per path "
-          f"({'warm-up' if args.warmup else 'full'} loss), {n} crops")
+    print(f"cpu profile, {config.profile} network, {args.method}, batch {B}, {args.steps} "
+          f"interleaved steps per path ({'warm-up' if args.warmup else 'full'} loss), {n} crops")
     print(f"{'path':<15} {'crops/s':>8} {'/ earlier':>9}")
     for name, r in rate.items():
         print(f"{name:<15} {r:8.1f} {r / rate['earlier']:9.2f}")

@@ -68,10 +68,10 @@ def _run_train(args: argparse.Namespace) -> int:
     from stablepose.train import default_config, train
 
     config = default_config(
-        args.profile, split=args.split or resolve_layout(args.data).train_split,
-        epochs=args.epochs, seed=args.seed, group_size=args.group_size,
-        strategy=args.strategy, symmetric=args.backprop, max_samples=args.max_samples,
-        batch_size=args.batch_size,
+        args.profile, profile=args.network,
+        split=args.split or resolve_layout(args.data).train_split, epochs=args.epochs,
+        seed=args.seed, group_size=args.group_size, strategy=args.strategy,
+        symmetric=args.backprop, max_samples=args.max_samples, batch_size=args.batch_size,
         patch_losses=False if args.no_patch_losses else None,
         context=False if args.no_context else None, method=args.method)
     summary = train(args.data, args.out, config, resume=args.resume, progress=not args.quiet)
@@ -100,8 +100,12 @@ def _add_train(sub) -> None:
                         "else train_primesense)")
     p.add_argument("--out", required=True, help="run folder")
     p.add_argument("--profile", choices=["tiny", "cpu", "paper"], default="tiny",
-                   help="network size and training defaults: tiny (seconds), cpu (30 epochs on "
-                        "the small preset, about 80 min on one thread), paper (published sizes)")
+                   help="training defaults and network size: tiny (seconds), cpu (the tiny "
+                        "network, 180 epochs on the small preset, about 80 min on one "
+                        "thread), paper (published sizes)")
+    p.add_argument("--network", choices=["tiny", "cpu", "paper"], default=None,
+                   help="network size (default: the profile's; 'cpu' is the wider network "
+                        "the cpu profile trained before it took the tiny one)")
     p.add_argument("--epochs", type=int, default=None, help="epochs (default: the profile's)")
     p.add_argument("--batch-size", type=int, default=None,
                    help="objects per step over all processes (default: the profile's)")

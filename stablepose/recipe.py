@@ -367,7 +367,7 @@ def _probe_splits(data_dir, c: ProbeConfig, split: str):
     from stablepose.prepare import PreparedDataset, PrepareSettings, prepare_dataset
     from stablepose.train import default_config
 
-    cpu = default_config("cpu")
+    cpu = default_config("cpu", profile="cpu")  # the cpu network's pools: the recorded probes'
     root = prepare_dataset(data_dir, split, PrepareSettings(**cpu.prepare_settings_kwargs()))
     everything = PreparedDataset(root, cpu.profile, c.seed)
     keys = []

@@ -90,7 +90,9 @@ class TrainConfig:
     """How to train (defaults: the paper's recipe; see :data:`PROFILE_DEFAULTS`).
 
     Attributes:
-        profile: network profile, ``"tiny"``, ``"cpu"`` or ``"paper"``.
+        profile: network profile, ``"tiny"``, ``"cpu"`` or ``"paper"``
+            (:data:`stablepose.model.profiles.PROFILES`; the ``cpu`` training profile
+            trains the ``tiny`` network).
         method: ``"stablepose"``; ``"pointnet2"``, the paper's PointNet++ direct-regression
             baseline: the same encoder on the whole object cloud, the object head's first
             hypothesis trained with DenseFusion's dense point loss
@@ -231,14 +233,17 @@ PROFILE_DEFAULTS: dict[str, dict] = {
                  lr_step_epochs=2, max_groups=8, max_patches=8, val_fraction=0.2,
                  **TRAINED_BEFORE_LOSS_OPTIONS),
     # cpu: the small preset (3 653 training crops) on a CPU, sized to the two-hour budget of
-    # one StablePose run: alone on one thread an epoch takes 140-176 s, 30 epochs 80 min.
-    # 30 epochs with the decay every 3 (the same start and end learning rate as the earlier
-    # 20 with a decay every 2): VSD recall 0.261 against 0.208, +0.053 +- 0.016 paired on the
-    # 679 test targets, median rotation error 46.7 against 50.0 deg (book/training_cpu.md 8).
-    # tiny and cpu keep the kit's loss options (equal means, fallback heads trained on every
-    # object), with which their recorded runs were made; book/reproducing.md measures both.
-    "cpu": dict(profile="cpu", epochs=30, warmup_epochs=2, batch_size=16, lr=5e-4,
-                lr_step_epochs=3, max_groups=16, max_patches=12, val_fraction=0.1,
+    # one StablePose run. It trains the tiny network: at one thread an epoch of it takes 24-26
+    # s (two runs side by side) against 140-176 s for the cpu network alone, so the budget
+    # holds 180 epochs against 30, and those passes are worth more than the wider network
+    # (book/training_cpu.md, section 9: median rotation error 33.7 against 46.7 deg, VSD
+    # recall 0.295 against 0.261, ADI 0.831 against 0.788 on the 679 test targets; 77 min).
+    # The decay every 18 epochs keeps the start and end learning rates of 30 epochs with a
+    # decay every 3. tiny and cpu keep the kit's loss options (equal means, fallback heads
+    # trained on every object), with which their recorded runs were made; book/reproducing.md
+    # measures both. Earlier runs of this profile trained the cpu network (profile="cpu").
+    "cpu": dict(profile="tiny", epochs=180, warmup_epochs=2, batch_size=16, lr=5e-4,
+                lr_step_epochs=18, max_groups=16, max_patches=12, val_fraction=0.1,
                 **TRAINED_BEFORE_LOSS_OPTIONS),
     # paper: the paper's recipe and reading of the losses (the TrainConfig defaults); Adam,
     # lr 1e-4, weight decay 1e-4 and the decay (x 0.9 every 20 epochs) are the authors'
@@ -248,12 +253,14 @@ PROFILE_DEFAULTS: dict[str, dict] = {
 """Per-profile overrides of the :class:`TrainConfig` defaults."""
 
 
-def default_config(profile: str = "tiny", **overrides) -> TrainConfig:
-    """The profile's :class:`TrainConfig`, fields optionally replaced (None values ignored)."""
-    if profile not in PROFILE_DEFAULTS:
+def default_config(training_profile: str = "tiny", /, **overrides) -> TrainConfig:
+    """The training profile's :class:`TrainConfig`, fields optionally replaced (None values
+    ignored); ``profile=`` among them replaces the network: ``default_config("cpu",
+    profile="cpu")`` is the ``cpu`` schedule with the ``cpu`` network."""
+    if training_profile not in PROFILE_DEFAULTS:
         raise ValueError(f"profile: expected one of {sorted(PROFILE_DEFAULTS)}, found "
-                         f"{profile!r}")
-    return TrainConfig(**{**PROFILE_DEFAULTS[profile],
+                         f"{training_profile!r}")
+    return TrainConfig(**{**PROFILE_DEFAULTS[training_profile],
                           **{k: v for k, v in overrides.items() if v is not None}})
 
 

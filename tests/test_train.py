@@ -193,6 +193,12 @@ def test_cli_and_bad_config(data_dir, tmp_path, capsys):
     assert cli.main(["train", "--data", str(data_dir), "--out", str(tmp_path / "k2"),
                      "--profile", "tiny", "--epochs", "1", "--group-size", "2", "--quiet"]) == 0
     assert load_model(tmp_path / "k2").group_size == 2
+    # --network replaces the profile's network only: the cpu network under tiny's schedule.
+    assert cli.main(["train", "--data", str(data_dir), "--out", str(tmp_path / "wide"),
+                     "--profile", "tiny", "--network", "cpu", "--epochs", "1", "--quiet"]) == 0
+    wide = json.loads((tmp_path / "wide" / "config.json").read_text())
+    assert wide["profile"] == "cpu" and wide["batch_size"] == default_config("tiny").batch_size
+    assert load_model(tmp_path / "wide").profile.name == "cpu"
     with pytest.raises(ValueError, match="1, 2, 3 or 5"):
         TrainConfig(profile="tiny", group_size=4)
     with pytest.raises(ValueError, match="symmetric"):
